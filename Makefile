@@ -1,0 +1,42 @@
+# One entry point: `make test` (setup + pytest), `make demo` (small benchmark sweep + plots + report).
+PY        ?= python3
+VENV      ?= .venv
+VPY       := $(VENV)/bin/python
+STAMP     := $(VENV)/.installed
+TORCH_SPEC ?= torch==2.13.0
+APT_PKGS  := gfortran libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: setup sysdeps test demo bench clean
+
+setup: $(STAMP)
+
+# escnn's py3nj needs a Fortran compiler; headless rendering needs EGL (Mesa).
+sysdeps:
+	@missing=$$(for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing system packages: $$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else echo "error: missing system packages: $$missing (install them with apt-get as root)" >&2; exit 1; fi; \
+	fi
+
+$(STAMP): pyproject.toml | sysdeps
+	@test -x $(VPY) || $(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q -U pip
+	# pinned first: on our machines this is the local CPU build (an open `torch` range could pull a CUDA build)
+	$(VPY) -m pip install -q "$(TORCH_SPEC)"
+	$(VPY) -m pip install -q -e ".[all]"
+	@touch $(STAMP)
+
+test: setup
+	$(VPY) -m pytest -q
+
+demo: setup
+	$(VENV)/bin/gmdp-bench run --algos eq-tdmpc,tdmpc --envs GMDP/PointMass3D-1ball-v0 --seeds 2 --preset demo --out results/demo/runs
+	$(VENV)/bin/gmdp-bench plot results/demo/runs --out results/demo/plots
+	$(VENV)/bin/gmdp-bench report results/demo/runs --out results/demo/report.md
+
+clean:
+	rm -rf $(VENV) .pytest_cache
