@@ -1,0 +1,77 @@
+"""gmdp_envs: Gymnasium tasks with proven Euclidean symmetry (Geometric MDPs).
+
+Importing this package registers every task with Gymnasium::
+
+    import gymnasium as gym, gmdp_envs
+    env = gym.make("GMDP/PointMass3D-5ball-v0")
+    print(env.unwrapped.symmetry)      # group, observation and action fields
+
+| id                                  | exact group | task                                  |
+|-------------------------------------|-------------|---------------------------------------|
+| GMDP/PointMass2D-v0                 | D4          | dm_control point_mass easy            |
+| GMDP/Reacher-easy-v0                | O(2)        | dm_control reacher easy               |
+| GMDP/Reacher-hard-v0                | O(2)        | dm_control reacher hard               |
+| GMDP/PointMass3D-{1,2,3,5}ball-v0   | O(3)        | N balls in 3D, target 0.03            |
+| GMDP/PointMass3D-1ball-small-v0     | O(3)        | 1 ball in 3D, target 0.02             |
+| GMDP/PointMass3D-v0                 | O(3)        | parametric: n_balls, target_size      |
+
+The env modules (and dm_control/MuJoCo) load only when an env is made; this package never
+imports torch or escnn.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from gmdp_envs._headless import choose_gl_backend
+
+choose_gl_backend()  # before any env module imports dm_control
+
+
+from gmdp_envs.groups import FiniteGroup, finite_group
+from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
+
+__all__ = [
+    "ENV_IDS",
+    "PARAMETRIC_ENV_IDS",
+    "KINDS",
+    "Field",
+    "FiniteGroup",
+    "GeometricSymmetry",
+    "finite_group",
+    "make_fields",
+]
+
+_MAX_EPISODE_STEPS = 1000
+
+# id -> (entry point, kwargs); the fixed ids of DESIGN.md 2.1.
+_FIXED: dict[str, tuple[str, dict]] = {
+    "GMDP/PointMass2D-v0": ("gmdp_envs.point_mass_2d:PointMass2DEnv", {}),
+    "GMDP/Reacher-easy-v0": ("gmdp_envs.reacher:ReacherEnv", {"task": "easy"}),
+    "GMDP/Reacher-hard-v0": ("gmdp_envs.reacher:ReacherEnv", {"task": "hard"}),
+    **{
+        f"GMDP/PointMass3D-{n}ball-v0": ("gmdp_envs.point_mass_3d:PointMass3DEnv", {"n_balls": n})
+        for n in (1, 2, 3, 5)
+    },
+    "GMDP/PointMass3D-1ball-small-v0": (
+        "gmdp_envs.point_mass_3d:PointMass3DEnv",
+        {"n_balls": 1, "target_size": 0.02},
+    ),
+}
+_PARAMETRIC: dict[str, tuple[str, dict]] = {
+    "GMDP/PointMass3D-v0": ("gmdp_envs.point_mass_3d:PointMass3DEnv", {}),
+}
+
+#: The registered fixed ids (each makes one specific task).
+ENV_IDS: tuple[str, ...] = tuple(_FIXED)
+#: Ids that take task parameters as `gym.make` kwargs (`n_balls`, `target_size`).
+PARAMETRIC_ENV_IDS: tuple[str, ...] = tuple(_PARAMETRIC)
+
+for _id, (_entry, _kwargs) in {**_FIXED, **_PARAMETRIC}.items():
+    if _id not in registry:  # re-import (e.g. importlib.reload) must not warn about re-registering
+        register(
+            id=_id,
+            entry_point=_entry,
+            kwargs=_kwargs,
+            max_episode_steps=_MAX_EPISODE_STEPS,
+        )

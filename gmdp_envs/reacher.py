@@ -1,0 +1,139 @@
+"""GMDP/Reacher-{easy,hard}-v0: dm_control's ``reacher`` tasks with their O(2) symmetry exposed.
+
+Model, task and reward are dm_control's own (`dm_control.suite.reacher`): a two-link planar arm
+(links 0.12 m, unlimited shoulder, wrist limited to +-160 deg, joint damping 0.01, motors of gear
+0.05 clamped to [-1, 1]) and a target placed at angle U(0, 2pi), radius U(0.05, 0.20). The reward
+is 1 while the finger (radius 0.01) overlaps the target (radius 0.05 in ``easy``, 0.015 in
+``hard``), else 0. Contacts are off and nothing but the decorative arena depends on direction, so
+rotations about the shoulder and reflections (which negate joint angles and torques) are exact:
+the exact group is O(2).
+
+Observation (float32, 8 entries), an encoding of dm_control's ``position``/``to_target``/
+``velocity`` in which every field has a definite kind:
+
+| entries | field          | kind         | meaning                                         |
+|---------|----------------|--------------|-------------------------------------------------|
+| 0:2     | `shoulder`     | vector       | (cos, sin) of the shoulder angle: arm direction  |
+| 2       | `wrist_cos`    | scalar       | cos of the wrist angle (relative to the arm)     |
+| 3       | `wrist_sin`    | pseudoscalar | sin of the wrist angle                           |
+| 4:6     | `to_target`    | vector       | target minus finger position, (x, y) in m        |
+| 6       | `shoulder_vel` | pseudoscalar | shoulder angular velocity (rad/s)                |
+| 7       | `wrist_vel`    | pseudoscalar | wrist angular velocity (rad/s)                   |
+
+Action (float32, Box(-1, 1), 2 entries):
+
+| entries | field            | kind         | meaning                   |
+|---------|------------------|--------------|---------------------------|
+| 0       | `shoulder_torque`| pseudoscalar | shoulder motor command    |
+| 1       | `wrist_torque`   | pseudoscalar | wrist motor command       |
+
+``reset(options={"state": obs})`` recovers the joint angles with atan2 and places the target at
+finger position + ``to_target``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from dm_control.suite import reacher as _dm_reacher
+
+from gmdp_envs._physics_env import DMControlTaskEnv
+from gmdp_envs.symmetry import GeometricSymmetry, make_fields
+
+__all__ = ["ReacherEnv", "make_symmetry", "TARGET_SIZES"]
+
+EXACT_GROUP = "O(2)"
+#: dm_control's target radius per task.
+TARGET_SIZES = {"easy": _dm_reacher._BIG_TARGET, "hard": _dm_reacher._SMALL_TARGET}
+OBS_SPEC = (
+    ("shoulder", "vector"),
+    ("wrist_cos", "scalar"),
+    ("wrist_sin", "pseudoscalar"),
+    ("to_target", "vector"),
+    ("shoulder_vel", "pseudoscalar"),
+    ("wrist_vel", "pseudoscalar"),
+)
+ACT_SPEC = (("shoulder_torque", "pseudoscalar"), ("wrist_torque", "pseudoscalar"))
+
+
+def make_symmetry() -> GeometricSymmetry:
+    """The fields and exact group (O(2)) of the planar reacher."""
+    return GeometricSymmetry(
+        dim=2,
+        exact_group=EXACT_GROUP,
+        obs_fields=make_fields(OBS_SPEC, 2),
+        act_fields=make_fields(ACT_SPEC, 2),
+    )
+
+
+def encode_observation(dm_obs: dict[str, np.ndarray]) -> np.ndarray:
+    """Encode a dm_control reacher observation dict as this env's float32 vector."""
+    q = np.asarray(dm_obs["position"], dtype=np.float64)
+    out = np.empty(8, dtype=np.float32)
+    out[0], out[1] = np.cos(q[0]), np.sin(q[0])
+    out[2], out[3] = np.cos(q[1]), np.sin(q[1])
+    out[4:6] = dm_obs["to_target"]
+    out[6:8] = dm_obs["velocity"]
+    return out
+
+
+class ReacherEnv(DMControlTaskEnv):
+    """dm_control ``reacher`` (``easy`` or ``hard``) as a flat-vector Gymnasium env.
+
+    Args:
+        task: ``"easy"`` (target radius 0.05) or ``"hard"`` (0.015).
+        render_mode: ``None`` or ``"rgb_array"``.
+        width, height: rendered frame size (pixels).
+        camera_id: MuJoCo camera for rendering (default 0, dm_control's top-down "fixed").
+    """
+
+    def __init__(
+        self,
+        task: str = "easy",
+        render_mode: str | None = None,
+        width: int = 320,
+        height: int = 240,
+        camera_id: int | str = 0,
+    ) -> None:
+        if task not in TARGET_SIZES:
+            raise ValueError(f"task={task!r} is not a reacher task; allowed: {sorted(TARGET_SIZES)}")
+        self._target_size = TARGET_SIZES[task]
+        physics = _dm_reacher.Physics.from_xml_string(*_dm_reacher.get_model_and_assets())
+        dm_task = _dm_reacher.Reacher(target_size=self._target_size, random=np.random.RandomState(0))
+        super().__init__(physics, dm_task, make_symmetry(), render_mode, width, height, camera_id)
+        model = physics.model
+        self._target_geom = model.name2id("target", "geom")
+        self._finger_geom = model.name2id("finger", "geom")
+        self._qpos = physics.data.qpos
+        self._qvel = physics.data.qvel
+        self._geom_xpos = physics.data.geom_xpos
+
+    def _observe(self) -> np.ndarray:
+        q0, q1 = self._qpos.tolist()
+        xpos = self._geom_xpos
+        # Same float64 difference dm_control's Physics.finger_to_target computes.
+        to_target = xpos[self._target_geom, :2] - xpos[self._finger_geom, :2]
+        v0, v1 = self._qvel.tolist()
+        return np.array(
+            [math.cos(q0), math.sin(q0), math.cos(q1), math.sin(q1), *to_target.tolist(), v0, v1],
+            dtype=np.float32,
+        )
+
+    def _check_state(self, state: np.ndarray) -> None:
+        self._check_unit(state, 0, "shoulder")
+        self._check_unit(state, 2, "wrist_cos, wrist_sin")
+
+    def _set_state(self, state: np.ndarray) -> None:
+        physics = self._physics
+        model = physics.model
+        # The target size lives in the model; dm_control's initialize_episode sets it, so do we.
+        model.geom_size[self._target_geom, 0] = self._target_size
+        data = physics.data
+        # The wrist may be slightly past +-160 deg (soft limits); atan2 keeps that angle as is.
+        data.qpos[0] = np.arctan2(state[1], state[0])
+        data.qpos[1] = np.arctan2(state[3], state[2])
+        data.qvel[:] = state[6:8]
+        physics.forward()  # finger position for the current joint angles
+        finger = data.geom_xpos[self._finger_geom, :2]
+        model.geom_pos[self._target_geom, :2] = finger + state[4:6]
