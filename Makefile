@@ -33,8 +33,12 @@ $(STAMP): pyproject.toml | sysdeps
 test: setup
 	$(VPY) -m pytest -q
 
+# Small on purpose (<15 min on 2 idle cores): smoke-size networks, 6k env steps, eq-tdmpc with the octahedral
+# group (the default icosahedral one costs ~2.5x more), one run per core. Rerunning resumes/skips.
+DEMO_RUN := --envs GMDP/PointMass3D-1ball-v0 --seeds 2 --preset smoke --steps 6000 --eval-every 1500 \
+	--eval-episodes 2 --workers 2 --threads 1 --out results/demo/runs
 demo: setup
-	$(VENV)/bin/gmdp-bench run --algos eq-tdmpc,tdmpc --envs GMDP/PointMass3D-1ball-v0 --seeds 2 --preset demo --out results/demo/runs
+	$(VENV)/bin/gmdp-bench run --algos eq-tdmpc:O,tdmpc $(DEMO_RUN)
 	$(VENV)/bin/gmdp-bench plot results/demo/runs --out results/demo/plots
 	$(VENV)/bin/gmdp-bench report results/demo/runs --out results/demo/report.md
 

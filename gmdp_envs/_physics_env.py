@@ -160,6 +160,38 @@ class DMControlTaskEnv(gym.Env[np.ndarray, np.ndarray]):
             height=self._height, width=self._width, camera_id=self._camera_id
         )
 
+    # --- exact checkpoints -------------------------------------------------------------
+    # The observation is float32 while MuJoCo runs in float64: an agent that must resume a run
+    # bit-identically saves this snapshot beside the observation.
+    def get_snapshot(self) -> dict[str, np.ndarray]:
+        """The simulator's exact state: physics state, solver warm start, task-side model values."""
+        physics = self._physics
+        snap = {
+            "physics": physics.get_state().copy(),
+            "qacc_warmstart": physics.data.qacc_warmstart.copy(),
+        }
+        snap.update({k: np.array(v, copy=True) for k, v in self._task_snapshot().items()})
+        return snap
+
+    def set_snapshot(self, snapshot: dict[str, np.ndarray]) -> np.ndarray:
+        """Continue from a `get_snapshot` of this task exactly; returns the observation there."""
+        expected = set(self.get_snapshot())
+        if set(snapshot) != expected:
+            raise ValueError(f"snapshot keys {sorted(snapshot)} do not match this env's {sorted(expected)}")
+        physics = self._physics
+        with physics.reset_context():
+            physics.set_state(np.asarray(snapshot["physics"], dtype=np.float64))
+            self._set_task_snapshot(snapshot)
+        physics.data.qacc_warmstart[:] = snapshot["qacc_warmstart"]
+        return self._observe()
+
+    def _task_snapshot(self) -> dict[str, np.ndarray]:
+        """Task state that lives in the model rather than in the physics state (e.g. a target)."""
+        return {}
+
+    def _set_task_snapshot(self, snapshot: dict[str, np.ndarray]) -> None:
+        """Write back what `_task_snapshot` returned (inside ``physics.reset_context()``)."""
+
     # --- helpers ------------------------------------------------------------------------
     def _validate_state(self, state: Any) -> np.ndarray:
         s = np.asarray(state, dtype=np.float64)

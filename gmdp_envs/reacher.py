@@ -137,3 +137,12 @@ class ReacherEnv(DMControlTaskEnv):
         physics.forward()  # finger position for the current joint angles
         finger = data.geom_xpos[self._finger_geom, :2]
         model.geom_pos[self._target_geom, :2] = finger + state[4:6]
+
+    def _task_snapshot(self) -> dict[str, np.ndarray]:
+        model = self._physics.model
+        return {"target_pos": model.geom_pos[self._target_geom], "target_size": model.geom_size[self._target_geom]}
+
+    def _set_task_snapshot(self, snapshot: dict[str, np.ndarray]) -> None:
+        model = self._physics.model
+        model.geom_pos[self._target_geom] = snapshot["target_pos"]
+        model.geom_size[self._target_geom] = snapshot["target_size"]

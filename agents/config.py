@@ -1,0 +1,138 @@
+"""Config helpers shared by every agent: presets as override dicts, overrides by field name, string coercion.
+
+An agent's configuration is one dataclass whose defaults are the published hyperparameters. A preset is a
+dict of overrides on top of those defaults; user overrides come last. The command line passes every value
+as a string (``--set key=value``), so values are coerced to the field's declared type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+C = TypeVar("C")
+
+_TRUE = {"1", "true", "yes", "on", "y", "t"}
+_FALSE = {"0", "false", "no", "off", "n", "f"}
+
+
+def field_names(config_cls: type) -> list[str]:
+    """Names of all fields of a config dataclass, in declaration order."""
+    if not dataclasses.is_dataclass(config_cls):
+        raise ValueError(f"{config_cls!r} is not a dataclass")
+    return [f.name for f in dataclasses.fields(config_cls)]
+
+
+def _field_types(config_cls: type) -> dict[str, Any]:
+    # get_type_hints resolves the string annotations produced by `from __future__ import annotations`.
+    return typing.get_type_hints(config_cls)
+
+
+def coerce(value: Any, typ: Any, name: str = "value") -> Any:
+    """Convert ``value`` (often a string from the CLI) to the annotated type ``typ``.
+
+    Supports bool, int, float, str and ``X | None``. Non-string values are checked and converted
+    (an int is accepted for a float field; a float with an integral value for an int field).
+    """
+    origin = typing.get_origin(typ)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(typ) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.strip().lower() in {"none", "null", ""}):
+            return None
+        if len(args) == 1:
+            return coerce(value, args[0], name)
+        errors = []
+        for a in args:
+            try:
+                return coerce(value, a, name)
+            except ValueError as e:  # try the next member of the union
+                errors.append(str(e))
+        raise ValueError(f"{name}: cannot convert {value!r} to {typ}")
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, (int, float)) and value in (0, 1):
+            return bool(value)
+        if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
+            return value.strip().lower() in _TRUE
+        raise ValueError(f"{name}: expected a bool (true/false), got {value!r}")
+    if typ is int:
+        if isinstance(value, bool):
+            raise ValueError(f"{name}: expected an int, got bool {value!r}")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str):
+            s = value.strip().replace("_", "")
+            try:
+                return int(s)
+            except ValueError:
+                try:
+                    f = float(s)  # allow "1e6"
+                except ValueError:
+                    pass
+                else:
+                    if f.is_integer():
+                        return int(f)
+        raise ValueError(f"{name}: expected an int, got {value!r}")
+    if typ is float:
+        if isinstance(value, bool):
+            raise ValueError(f"{name}: expected a float, got bool {value!r}")
+        if isinstance(value, (int, float)):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value.strip().replace("_", ""))
+            except ValueError:
+                pass
+        raise ValueError(f"{name}: expected a float, got {value!r}")
+    if typ is str:
+        if isinstance(value, str):
+            return value
+        raise ValueError(f"{name}: expected a string, got {value!r}")
+    raise ValueError(f"{name}: unsupported config type {typ!r}")
+
+
+def check_names(config_cls: type, names: Any, what: str = "override") -> None:
+    """Raise a one-line ValueError if any of ``names`` is not a field of ``config_cls``."""
+    valid = field_names(config_cls)
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        raise ValueError(
+            f"unknown {what} {', '.join(map(repr, unknown))} for {config_cls.__name__}; "
+            f"valid names: {', '.join(valid)}"
+        )
+
+
+def resolve_config(
+    config_cls: type[C],
+    presets: Mapping[str, Mapping[str, Any]],
+    preset: str,
+    overrides: Mapping[str, Any] | None = None,
+) -> C:
+    """Build ``config_cls`` from its defaults, then preset ``preset``, then ``overrides`` (coerced).
+
+    The resolved config records the preset name in its ``preset`` field.
+    """
+    if preset not in presets:
+        raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(presets)}")
+    overrides = dict(overrides or {})
+    check_names(config_cls, overrides)
+    hints = _field_types(config_cls)
+    values: dict[str, Any] = {}
+    for source in (presets[preset], overrides):
+        for k, v in source.items():
+            values[k] = coerce(v, hints[k], k)
+    values["preset"] = preset
+    return config_cls(**values)
+
+
+def config_from_dict(config_cls: type[C], data: Mapping[str, Any]) -> C:
+    """Rebuild a config saved with ``dataclasses.asdict`` (checks names and types)."""
+    check_names(config_cls, data, what="config field")
+    hints = _field_types(config_cls)
+    return config_cls(**{k: coerce(v, hints[k], k) for k, v in data.items()})

@@ -1,0 +1,277 @@
+"""Equivariant TD-MPC: TD-MPC whose components are G-equivariant for a finite group G chosen by the user.
+
+``EqTDMPC`` differs from :class:`agents.tdmpc.agent.TDMPC` only through the seams TD-MPC exposes:
+
+- ``_build_components``: equivariant encoder and latent dynamics on regular-representation latent fields,
+  invariant reward and twin Q, equivariant policy mean (see :mod:`agents.equivariant.networks`); any of
+  them can be switched back to a plain TD-MPC network (``eq_encoder=False``, ...) for ablations;
+- ``_build_action_geometry``: a :class:`~agents.tdmpc.action_space.FieldGeometry` (isotropic std per vector
+  field; radial squash/clamp unless G acts on the actions by signed permutations), so that the planner's
+  sampling distribution transforms with rho_A;
+- ``_act_transforms``: with ``g_augment``, every planning candidate is also evaluated transformed by each
+  group element.
+
+Hidden widths start at the plain widths divided by sqrt(|G|) (in regular fields) and are then adjusted so
+that each component's parameter count is within a few percent of the plain TD-MPC component's; both counts
+are printed when the agent is made.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.tdmpc.action_space import ActionGeometry, FieldGeometry
+from agents.tdmpc.agent import TDMPC
+from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+from agents.tdmpc.networks import COMPONENTS, build_components
+
+from .mlp import BACKENDS
+from .networks import (
+    COMPONENT_KINDS,
+    EqSpaces,
+    build_component,
+    component_count_fn,
+    default_latent_fields,
+    make_spaces,
+    match_hidden_fields,
+)
+
+__all__ = ["EqTDMPC", "EqTDMPCConfig", "EQ_PRESETS", "resolve_group"]
+
+# Groups tried, in order, by group="auto": the paper's choices (D8 in 2D when exact, else the largest
+# exact dihedral group; the icosahedral group in 3D).
+_AUTO_2D = ("D8", "D4", "D2", "D1")
+_AUTO_3D = ("I", "O")
+
+# Which config flag switches which component.
+_FLAG = {"encoder": "eq_encoder", "dynamics": "eq_dynamics", "reward": "eq_reward", "q1": "eq_q", "q2": "eq_q",
+         "pi": "eq_pi"}
+
+
+@dataclass
+class EqTDMPCConfig(TDMPCConfig):
+    """TD-MPC's config plus the equivariance options (every field can be overridden by name).
+
+    Attributes:
+        group: finite group name accepted by ``env.unwrapped.symmetry.group`` (2D: ``D4``, ``D8``, ``C8``...;
+            3D: ``O``, ``I``, ``Oh``, ``Ih``), or ``"auto"`` (2D: D8 if exact else the largest exact D_N;
+            3D: I). Resolved at construction and recorded in the agent's config.
+        backend: equivariant MLP backend, ``"escnn"`` (dense) or ``"fourier"`` (irrep basis).
+        eq_encoder, eq_dynamics, eq_reward, eq_q, eq_pi: make that component equivariant (False: plain MLP
+            on the flat vectors, the paper's ablations).
+        latent_fields: regular fields of the latent; 0: ``round(latent_dim / sqrt(|G|))``.
+        g_augment: also evaluate every planning candidate transformed by each group element.
+    """
+
+    group: str = "auto"
+    backend: str = "escnn"
+    eq_encoder: bool = True
+    eq_dynamics: bool = True
+    eq_reward: bool = True
+    eq_q: bool = True
+    eq_pi: bool = True
+    latent_fields: int = 0
+    g_augment: bool = False
+
+    def validate(self) -> None:
+        """TD-MPC's checks plus the equivariance options."""
+        super().validate()
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(BACKENDS)}")
+        if self.latent_fields < 0:
+            raise ValueError(f"latent_fields must be >= 0 (0: automatic), got {self.latent_fields}")
+        if not isinstance(self.group, str) or not self.group:
+            raise ValueError(f"group must be a group name or 'auto', got {self.group!r}")
+
+
+#: Same presets as TD-MPC (the equivariance options keep their defaults).
+EQ_PRESETS: dict[str, dict[str, Any]] = {k: dict(v) for k, v in TDMPC_PRESETS.items()}
+
+
+def resolve_group(symmetry: Any, name: str) -> str:
+    """Validate ``name`` for ``symmetry`` (``"auto"`` picks the default); warn when it is only approximate.
+
+    Raises ValueError listing ``symmetry.available_groups()`` for an unknown name.
+    """
+    if name == "auto":
+        for cand in (_AUTO_2D if symmetry.dim == 2 else _AUTO_3D):
+            if symmetry.is_exact(cand):
+                return cand
+        return "D4" if symmetry.dim == 2 else "O"
+    try:
+        symmetry.group(name)
+    except ValueError:
+        raise ValueError(f"unknown group {name!r} for this env; available: {', '.join(symmetry.available_groups())}"
+                         " (or 'auto')") from None
+    if not symmetry.is_exact(name):
+        warnings.warn(
+            f"group {name} is not a symmetry of this env (its exact group is {symmetry.exact_group}): "
+            f"the {name}-equivariant agent is only approximately matched to the task",
+            stacklevel=3,
+        )
+    return name
+
+
+def _is_signed_permutation(m: np.ndarray, atol: float = 1e-6) -> bool:
+    return bool(np.all(np.isclose(m, 0.0, atol=atol) | np.isclose(np.abs(m), 1.0, atol=atol)))
+
+
+class EqTDMPC(TDMPC):
+    """TD-MPC with G-equivariant components (``agents.make("eq-tdmpc", env, group="D4")``)."""
+
+    config_class: ClassVar[type] = EqTDMPCConfig
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = EQ_PRESETS
+
+    def __init__(self, env: Any, config: EqTDMPCConfig, verbose: bool = True) -> None:
+        """Build the agent for ``env`` (which must expose ``env.unwrapped.symmetry``).
+
+        ``verbose``: print the per-component parameter counts of tdmpc and eq-tdmpc (on by default).
+        """
+        self._verbose = verbose
+        self._eq: dict[str, Any] | None = None
+        super().__init__(env, config)
+
+    @classmethod
+    def plan_param_counts(cls, env: Any, preset: str = "cpu", **overrides: Any) -> dict[str, dict[str, Any]]:
+        """:meth:`component_plan` for ``env`` at ``preset``/``overrides`` without building any network.
+
+        Cheap even at preset ``paper`` with the icosahedral group: only the widths are searched.
+        """
+        from agents.config import resolve_config
+        from agents.tdmpc.agent import check_spaces
+
+        config = resolve_config(cls.config_class, cls.PRESETS, preset, overrides)
+        config.validate()
+        agent = cls.__new__(cls)  # only what component_plan reads; no networks, buffers or optimizers
+        agent.config, agent._eq, agent._verbose = config, None, False
+        agent.symmetry = getattr(env.unwrapped, "symmetry", None)
+        agent.obs_dim, agent.act_dim = check_spaces(env)
+        agent.device = torch.device("cpu")
+        return agent.component_plan()
+
+    # ----------------------------------------------------------------- setup shared by the seams
+    def _setup_equivariance(self) -> dict[str, Any]:
+        """Resolve the group and build the escnn spaces once (the seams are called from TDMPC.__init__)."""
+        if self._eq is not None:
+            return self._eq
+        c = self.config
+        sym = self.symmetry
+        if sym is None:
+            raise ValueError("eq-tdmpc needs an env with a symmetry (env.unwrapped.symmetry); this env has none")
+        if (sym.obs_dim, sym.act_dim) != (self.obs_dim, self.act_dim):
+            raise ValueError(f"env symmetry is for obs/act dims {(sym.obs_dim, sym.act_dim)}, "
+                             f"env spaces are {(self.obs_dim, self.act_dim)}")
+        name = resolve_group(sym, c.group)
+        c.group = name  # record the resolved group with the run
+        G, obs_type, act_type = sym.to_escnn(name)
+        order = int(G.order())
+        n_lat = c.latent_fields or default_latent_fields(c.latent_dim, order)
+        spaces = make_spaces(G, obs_type, act_type, n_lat)
+        elements = list(G.elements)
+        # Identity first, so that candidate block 0 of g-augmentation is the plain candidate set.
+        elements.sort(key=lambda e: e != G.identity)
+        mats = [sym.escnn_standard_matrix(G, e) for e in elements]
+        rho_act = np.stack([sym.rho_act(g) for g in mats])
+        self._eq = {"name": name, "group": G, "spaces": spaces, "elements": elements, "rho_act": rho_act,
+                    "rho_obs": np.stack([sym.rho_obs(g) for g in mats])}
+        return self._eq
+
+    @property
+    def eq_spaces(self) -> EqSpaces:
+        """The escnn group and representations the agent is built on."""
+        return self._setup_equivariance()["spaces"]
+
+    def group_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rho_obs, rho_act, rho_latent) of every element of G (identity first): (|G|, n, n) each."""
+        eq = self._setup_equivariance()
+        sp = eq["spaces"]
+        lat = np.stack([sp.rho_latent(e) for e in eq["elements"]])
+        return eq["rho_obs"], eq["rho_act"], lat
+
+    # ----------------------------------------------------------------- seams
+    def _build_action_geometry(self) -> ActionGeometry:
+        """FieldGeometry: radial squash/clamp unless G acts on the actions by signed permutations."""
+        eq = self._setup_equivariance()
+        radial = not all(_is_signed_permutation(m) for m in eq["rho_act"])
+        return FieldGeometry(self.symmetry.act_fields, radial=radial)
+
+    def component_plan(self) -> dict[str, dict[str, Any]]:
+        """Per component: whether it is equivariant, its hidden regular fields, and both parameter counts.
+
+        ``{"encoder": {"equivariant": True, "hidden_fields": (47,), "tdmpc": 7090, "eq_tdmpc": 7021}, ...}``:
+        ``tdmpc`` is the plain TD-MPC component at this config, ``eq_tdmpc`` the exact count of the component
+        this agent builds (computed without building it). Pure computation; ``_build_components`` uses it.
+        """
+        c = self.config
+        eq = self._setup_equivariance()
+        sp: EqSpaces = eq["spaces"]
+        # Built on the meta device: only the counts are needed (no memory, no orthogonal-init QRs).
+        with torch.device("meta"):
+            reference = build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, c.latent_dim)
+            plain = build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, self._latent_dim())
+        s = math.sqrt(sp.order)
+        out: dict[str, dict[str, Any]] = {}
+        for key in COMPONENTS:
+            ref = _n_params(reference[key])
+            if not getattr(c, _FLAG[key]):
+                out[key] = {"equivariant": False, "hidden_fields": (), "tdmpc": ref, "eq_tdmpc": _n_params(plain[key])}
+                continue
+            kind = COMPONENT_KINDS[key]
+            count = component_count_fn(kind, sp)
+            start = [c.enc_dim / s] if kind == "encoder" else [c.mlp_dim / s, c.mlp_dim / s]
+            hidden = match_hidden_fields(count, ref, start)
+            out[key] = {"equivariant": True, "hidden_fields": hidden, "tdmpc": ref, "eq_tdmpc": count(hidden)}
+        return out
+
+    def _latent_dim(self) -> int:
+        """Latent size: the regular fields if any component is equivariant, else TD-MPC's ``latent_dim``."""
+        c = self.config
+        if any(getattr(c, f) for f in set(_FLAG.values())):
+            return self._setup_equivariance()["spaces"].latent_dim
+        return c.latent_dim
+
+    def _build_components(self) -> dict[str, nn.Module]:
+        """Equivariant TOLD components (plain where switched off), parameter counts matched per component."""
+        c = self.config
+        eq = self._setup_equivariance()
+        sp: EqSpaces = eq["spaces"]
+        comp_plan = self.component_plan()
+        latent_dim = self._latent_dim()
+        plain: dict[str, nn.Module] = {}
+        if not all(p["equivariant"] for p in comp_plan.values()):  # plain ablation components
+            plain = build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, latent_dim)
+        components: dict[str, nn.Module] = {}
+        for key, p in comp_plan.items():
+            if p["equivariant"]:
+                components[key] = build_component(COMPONENT_KINDS[key], sp, p["hidden_fields"], backend=c.backend)
+            else:
+                components[key] = plain[key]
+        self.eq_plan = comp_plan
+        if self._verbose:
+            print(f"eq-tdmpc: group {eq['name']} (|G|={sp.order}), backend {c.backend}, latent "
+                  f"{sp.latent_fields} regular fields = {latent_dim} dims (tdmpc: {c.latent_dim})")
+            for key, p in comp_plan.items():
+                n, ref = _n_params(components[key]), p["tdmpc"]
+                desc = f"{list(p['hidden_fields'])} regular fields" if p["equivariant"] else "plain"
+                print(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
+        return components
+
+    def _act_transforms(self) -> torch.Tensor | None:
+        """rho_A of every group element (identity first) when ``g_augment``; else None."""
+        if not self.config.g_augment:
+            return None
+        if getattr(self, "_act_transforms_cache", None) is None:
+            mats = torch.as_tensor(self._setup_equivariance()["rho_act"], dtype=torch.float32)
+            self._act_transforms_cache = mats.to(self.device)
+        return self._act_transforms_cache
+
+
+def _n_params(module: nn.Module) -> int:
+    return int(sum(p.numel() for p in module.parameters()))

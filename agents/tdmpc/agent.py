@@ -1,0 +1,489 @@
+"""The TD-MPC agent (Hansen, Wang, Su, ICML 2022, v1): training loop, update, save/load.
+
+Subclasses (the equivariant agent) override only:
+
+- ``_build_components()`` -> dict of the six TOLD components (see ``agents.tdmpc.networks``);
+- ``_build_action_geometry()`` -> the ``ActionGeometry`` used by the policy and the planner;
+- optionally ``_act_transforms()`` -> (K, A, A) matrices with which every planning candidate is also
+  evaluated (g-augmentation), or None.
+
+All randomness is drawn from torch Generators owned by the agent: ``_gen`` (training: seed actions,
+replay sampling, the policy noise of the update, planning noise) and ``_act_gen`` (calls of ``act`` from
+outside, so that they never disturb training). ``evaluate`` uses a generator made from its ``seed``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import time
+import weakref
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from agents.config import config_from_dict
+from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
+from agents.tdmpc.buffer import EpisodeReplayBuffer
+from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+from agents.tdmpc.networks import COMPONENTS, TOLD, build_components
+from agents.tdmpc.planner import PlanNoise, linear_schedule, num_pi_trajs, plan
+
+CHECKPOINT_FORMAT = 1
+
+
+def check_spaces(env: gym.Env) -> tuple[int, int]:
+    """(obs_dim, act_dim) of a flat Box observation space and a Box(-1, 1) action space."""
+    obs_space, act_space = env.observation_space, env.action_space
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise ValueError(f"observation space must be a flat Box, got {obs_space}")
+    if not isinstance(act_space, gym.spaces.Box) or len(act_space.shape) != 1:
+        raise ValueError(f"action space must be a flat Box, got {act_space}")
+    if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+        raise ValueError(f"action space must be Box(-1, 1) (rescale it with gymnasium's RescaleAction), got {act_space}")
+    return int(obs_space.shape[0]), int(act_space.shape[0])
+
+
+def max_episode_steps(env: gym.Env) -> int:
+    """Episode length in environment steps (the env's spec, else dm_control's 1000)."""
+    spec = getattr(env, "spec", None)
+    n = getattr(spec, "max_episode_steps", None) if spec is not None else None
+    return int(n) if n else 1000
+
+
+def _atomic_torch_save(obj: Any, path: str | Path) -> None:
+    """Write ``obj`` with torch.save to a temporary file next to ``path``, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+class TDMPC:
+    """TD-MPC with the interface of ``agents.make`` (learn / act / evaluate / save / load)."""
+
+    config_class: ClassVar[type] = TDMPCConfig
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = TDMPC_PRESETS
+
+    def __init__(self, env: gym.Env, config: TDMPCConfig) -> None:
+        if not isinstance(config, self.config_class):
+            raise ValueError(f"config must be a {self.config_class.__name__}, got {type(config).__name__}")
+        config.validate()
+        self.config = config
+        if config.num_threads > 0:
+            torch.set_num_threads(config.num_threads)
+        self.device = torch.device(config.device)
+        self.obs_dim, self.act_dim = check_spaces(env)
+        self.env_spec_id = getattr(getattr(env, "spec", None), "id", None)
+        self.symmetry = getattr(env.unwrapped, "symmetry", None)
+        self._max_episode_steps = max_episode_steps(env)
+
+        # Initialize the networks from the seed without touching torch's global RNG for the caller.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            self.geometry = self._build_action_geometry()
+            self.model = TOLD(self._build_components(), self.geometry).to(self.device)
+        self.model_target = copy.deepcopy(self.model)
+        self.model_target.requires_grad_(False)
+        self.model.eval()
+        self.model_target.eval()
+        # foreach: one multi-tensor kernel per step instead of a Python loop over parameters (same math).
+        self.optim = torch.optim.Adam(self.model.parameters(), lr=config.lr, foreach=True)
+        self.pi_optim = torch.optim.Adam(self.model.components["pi"].parameters(), lr=config.lr, foreach=True)
+        self.buffer = EpisodeReplayBuffer(self.obs_dim, self.act_dim, config.horizon, config.max_buffer_size,
+                                          config.per_alpha, config.per_beta, config.per_eps)
+
+        seeds = np.random.SeedSequence(config.seed).generate_state(2, dtype=np.uint64)
+        self._gen = torch.Generator().manual_seed(int(seeds[0]))
+        self._act_gen = torch.Generator().manual_seed(int(seeds[1]))
+
+        self.env_steps = 0  # environment steps trained (counting action repeat)
+        self.agent_steps = 0  # agent steps (one plan each): the unit of seed_steps and the schedules
+        self.n_updates = 0
+        self._episode_index = 0
+        # Current training episode: obs (None between episodes), env steps into it, return so far.
+        self._obs: np.ndarray | None = None
+        self._ep_step = 0
+        self._ep_return = 0.0
+        self._prev_mean: torch.Tensor | None = None
+        self._act_prev_mean: torch.Tensor | None = None
+        self._env_rng_state: dict | None = None
+        self._env_ref: Any = None
+        self._env_snapshot: dict[str, Tensor] | None = None  # exact (float64) simulator state, if the env has one
+        self._needs_restore = False
+        self._last_metrics: dict[str, float] = {}
+
+    # ----------------------------------------------------------------- seams for the equivariant agent
+    def _build_components(self) -> dict[str, nn.Module]:
+        """The six TOLD components (plain MLPs here), built from ``self.config``."""
+        c = self.config
+        return build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, c.latent_dim)
+
+    def _build_action_geometry(self) -> ActionGeometry:
+        """TD-MPC's per-coordinate action geometry."""
+        return BoxGeometry(self.act_dim)
+
+    def _act_transforms(self) -> torch.Tensor | None:
+        """Matrices (K, A, A) with which every planning candidate is also evaluated; None: no augmentation."""
+        return None
+
+    # ----------------------------------------------------------------- schedules and planning
+    def horizon_now(self) -> int:
+        """Planning horizon at the current agent step (TD-MPC's horizon schedule)."""
+        c = self.config
+        return int(min(c.horizon, linear_schedule(c.horizon_schedule_init, c.horizon, c.horizon_schedule_steps,
+                                                  self.agent_steps)))
+
+    def std_floor_now(self) -> float:
+        """Lower clamp of the planner's std at the current agent step (TD-MPC's std schedule)."""
+        c = self.config
+        return linear_schedule(c.std_schedule_init, c.min_std, c.std_schedule_steps, self.agent_steps)
+
+    def _obs_tensor(self, obs: Any) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+
+    def _plan(self, obs: Any, eval_mode: bool, prev_mean: torch.Tensor | None,
+              gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """One call of the planner with noise drawn from ``gen``: (action on CPU, new mean)."""
+        c = self.config
+        H, P = self.horizon_now(), num_pi_trajs(c.mixture_coef, c.num_samples)
+        transforms = self._act_transforms()
+        K = 1 if transforms is None else int(transforms.shape[0])
+        noise = PlanNoise.draw(c.iterations, H, c.num_samples, P, self.act_dim, gen)
+        if self.device.type != "cpu":
+            noise = PlanNoise(*(t.to(self.device) for t in dataclasses.astuple(noise)))
+        result = plan(
+            self.model, self._obs_tensor(obs), noise, horizon=H, std_floor=self.std_floor_now(),
+            iterations=c.iterations, num_samples=c.num_samples, num_elites=c.num_elites, num_pi=P,
+            temperature=c.temperature, momentum=c.momentum, min_std=c.min_std, max_std=c.max_std,
+            discount=c.discount, noise_clip=c.noise_clip, prev_mean=prev_mean, eval_mode=eval_mode,
+            act_transforms=transforms,
+        )
+        return result.action.cpu(), result.mean
+
+    def act(self, obs: Any, eval_mode: bool = True, first_step: bool = False) -> np.ndarray:
+        """Plan an action for ``obs`` (uniform random while seeding, if not eval_mode).
+
+        Uses its own generator and warm-start mean, so calling it never changes training.
+        ``first_step=True`` starts a new episode (no warm start).
+        """
+        if not eval_mode and self.agent_steps < self.config.seed_steps:
+            return (torch.rand(self.act_dim, generator=self._act_gen) * 2 - 1).numpy()
+        a, self._act_prev_mean = self._plan(obs, eval_mode, None if first_step else self._act_prev_mean,
+                                            self._act_gen)
+        return a.numpy()
+
+    # ----------------------------------------------------------------- the TD-MPC update
+    @torch.no_grad()
+    def _td_target(self, next_obs: torch.Tensor, reward: torch.Tensor, terminated: torch.Tensor,
+                   pi_noise: torch.Tensor) -> torch.Tensor:
+        """r + gamma * min(Q1', Q2')(z', pi(z')) with the online encoder and policy, target Qs."""
+        c = self.config
+        next_z = self.model.h(next_obs)
+        a = self.model.pi(next_z, c.min_std, pi_noise, c.noise_clip)
+        q1, q2 = self.model_target.Q(next_z, a)
+        return reward + c.discount * (1.0 - terminated) * torch.min(q1, q2)
+
+    def update(self) -> dict[str, float]:
+        """One TD-MPC update: TOLD losses over a horizon-H latent rollout (rho^t weighted), then pi, then EMA.
+
+        Only the latent rollout z_{t+1} = d(z_t, a_t) is sequential; the reward and Q heads and all targets
+        are evaluated for every t in one batched call each (the same values as TD-MPC's per-t loop, with
+        fewer, larger matmuls).
+        """
+        c = self.config
+        H, B, A = c.horizon, c.batch_size, self.act_dim
+        batch = self.buffer.sample(B, self._gen)
+        dev = self.device
+        obs, a, r = batch["obs"].to(dev), batch["action"].to(dev), batch["reward"].to(dev)  # a: (H,B,A) r: (H,B,1)
+        next_obs, terminated = batch["next_obs"].to(dev), batch["terminated"].to(dev)
+        weights = batch["weights"].to(dev)
+        td_noise = torch.randn(H, B, A, generator=self._gen).to(dev)
+        pi_noise = torch.randn(H + 1, B, A, generator=self._gen).to(dev)
+
+        # Targets: the target encoder's latents (consistency) and the TD targets, for all t at once.
+        with torch.no_grad():
+            flat_next_obs = next_obs.reshape(H * B, -1)
+            next_z = self.model_target.h(flat_next_obs).reshape(H, B, -1)
+            td_target = self._td_target(flat_next_obs, r.reshape(H * B, 1), terminated.reshape(H * B, 1),
+                                        td_noise.reshape(H * B, A)).reshape(H, B, 1)
+
+        self.optim.zero_grad(set_to_none=True)
+        self.model.train()
+        z = self.model.h(obs)
+        zs = [z]  # z_0 .. z_H of the latent rollout
+        for t in range(H):
+            zs.append(self.model.components["dynamics"](zs[-1], a[t]))
+        z_pred = torch.stack(zs[:-1]).reshape(H * B, -1)  # z_t, t < H: inputs of R and Q
+        flat_a = a.reshape(H * B, A)
+        reward_pred = self.model.components["reward"](z_pred, flat_a).reshape(H, B, 1)
+        Q1, Q2 = (q.reshape(H, B, 1) for q in self.model.Q(z_pred, flat_a))
+
+        rho = (c.rho ** torch.arange(H, dtype=torch.float32, device=dev)).reshape(H, 1, 1)
+        consistency_loss = (rho * F.mse_loss(torch.stack(zs[1:]), next_z, reduction="none").mean(2, keepdim=True)).sum(0)
+        reward_loss = (rho * F.mse_loss(reward_pred, r, reduction="none")).sum(0)  # (B, 1)
+        value_loss = (rho * (F.mse_loss(Q1, td_target, reduction="none")
+                             + F.mse_loss(Q2, td_target, reduction="none"))).sum(0)
+        priority_loss = (rho * (F.l1_loss(Q1, td_target, reduction="none")
+                                + F.l1_loss(Q2, td_target, reduction="none"))).sum(0)
+        total_loss = (c.consistency_coef * consistency_loss.clamp(max=1e4)
+                      + c.reward_coef * reward_loss.clamp(max=1e4)
+                      + c.value_coef * value_loss.clamp(max=1e4))
+        weighted_loss = (total_loss.squeeze(1) * weights).mean()
+        (weighted_loss / H).backward()  # TD-MPC scales the gradient by 1/H (a hook on the loss)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip_norm)
+        self.optim.step()
+        self.buffer.update_priorities(batch["idxs"], priority_loss.clamp(max=1e4).detach())
+
+        pi_loss = self._update_pi(torch.stack([z.detach() for z in zs]), pi_noise)
+        self.n_updates += 1
+        if self.n_updates % c.update_freq == 0:
+            self._ema_update()
+        self.model.eval()
+        return {
+            "consistency_loss": consistency_loss.detach().mean().item(),
+            "reward_loss": reward_loss.detach().mean().item(),
+            "value_loss": value_loss.detach().mean().item(),
+            "pi_loss": pi_loss,
+            "total_loss": total_loss.detach().mean().item(),
+            "weighted_loss": weighted_loss.detach().item(),
+            "grad_norm": float(grad_norm),
+        }
+
+    def _update_pi(self, zs: torch.Tensor, noise: torch.Tensor) -> float:
+        """Policy update: maximize sum_t rho^t min Q(z_t, pi(z_t)) over the (detached) rollout, Q grads off.
+
+        ``zs``: (H+1, B, latent) latents; ``noise``: (H+1, B, A) standard normal for the policy's sample.
+        """
+        c = self.config
+        T, B = zs.shape[0], zs.shape[1]
+        self.pi_optim.zero_grad(set_to_none=True)
+        self.model.track_q_grad(False)
+        flat_z = zs.reshape(T * B, -1)
+        a = self.model.pi(flat_z, c.min_std, noise.reshape(T * B, -1), c.noise_clip)
+        Q = torch.min(*self.model.Q(flat_z, a)).reshape(T, B)
+        rho = c.rho ** torch.arange(T, dtype=Q.dtype, device=Q.device)
+        pi_loss = -(Q.mean(1) * rho).sum()
+        pi_loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.components["pi"].parameters(), c.grad_clip_norm)
+        self.pi_optim.step()
+        self.model.track_q_grad(True)
+        return pi_loss.detach().item()
+
+    @torch.no_grad()
+    def _ema_update(self) -> None:
+        """target <- (1 - tau) target + tau online, then refresh (escnn caches expanded weights in eval mode)."""
+        torch._foreach_lerp_(list(self.model_target.parameters()), list(self.model.parameters()), self.config.tau)
+        self.model_target.train()
+        self.model_target.eval()
+
+    # ----------------------------------------------------------------- training loop
+    def _attach(self, env: gym.Env) -> None:
+        """Make ``env`` continue the saved episode if it is not the env training last left as it was."""
+        same = self._env_ref is not None and self._env_ref() is env
+        if same and not self._needs_restore:
+            state = env.unwrapped.np_random.bit_generator.state
+            if self._env_rng_state is None or state == self._env_rng_state:
+                return
+        if self._obs is not None:  # mid-episode: start the env at exactly the saved state
+            env.reset(options={"state": self._obs})
+            if self._env_snapshot is not None and hasattr(env.unwrapped, "set_snapshot"):
+                # the float32 observation rounds the float64 simulator state: restore that exactly
+                env.unwrapped.set_snapshot({k: v.numpy() for k, v in self._env_snapshot.items()})
+        if self._env_rng_state is not None:
+            env.unwrapped.np_random.bit_generator.state = self._env_rng_state
+        self._env_ref = weakref.ref(env)
+        self._needs_restore = False
+
+    def learn(self, env: gym.Env, n_env_steps: int, log: Callable[[dict], None] | None = None) -> None:
+        """Train for ``n_env_steps`` more environment steps (whole agent steps: may overshoot by < action_repeat).
+
+        Continues exactly where the last call (or the loaded checkpoint) stopped, also mid-episode.
+        ``log`` receives a dict at every episode end and every ``log_every`` agent steps.
+        """
+        if n_env_steps < 0:
+            raise ValueError(f"n_env_steps must be >= 0, got {n_env_steps}")
+        c = self.config
+        self._attach(env)
+        target = self.env_steps + int(n_env_steps)
+        t_last, steps_last = time.perf_counter(), self.env_steps
+        sums: dict[str, float] = {}
+        n_sums = 0
+
+        def emit(extra: dict[str, Any]) -> None:
+            nonlocal t_last, steps_last, sums, n_sums
+            now = time.perf_counter()
+            row: dict[str, Any] = {"env_step": self.env_steps, "agent_step": self.agent_steps,
+                                   "n_updates": self.n_updates, **extra}
+            row.update({k: v / n_sums for k, v in sums.items()} if n_sums else {})
+            row["horizon"] = self.horizon_now()
+            row["std_floor"] = self.std_floor_now()
+            row["steps_per_s"] = (self.env_steps - steps_last) / max(now - t_last, 1e-9)
+            t_last, steps_last, sums, n_sums = now, self.env_steps, {}, 0
+            if log is not None:
+                log(row)
+
+        while self.env_steps < target:
+            if self._obs is None:  # a new episode; only the very first reset is seeded
+                obs, _ = env.reset(seed=c.seed if self._episode_index == 0 else None)
+                self._obs = np.asarray(obs, dtype=np.float32)
+                self._ep_step, self._ep_return, self._prev_mean = 0, 0.0, None
+            obs, first = self._obs, self._ep_step == 0
+            if self.agent_steps < c.seed_steps:
+                a = torch.rand(self.act_dim, generator=self._gen) * 2 - 1
+            else:
+                a, self._prev_mean = self._plan(obs, False, None if first else self._prev_mean, self._gen)
+            a_np = a.numpy().astype(np.float32)
+
+            reward, terminated, truncated = 0.0, False, False
+            for _ in range(c.action_repeat):
+                next_obs, r, terminated, truncated, _ = env.step(a_np)
+                reward += float(r)
+                self._ep_step += 1
+                self.env_steps += 1
+                if terminated or truncated or self._ep_step >= self._max_episode_steps:
+                    break
+            next_obs = np.asarray(next_obs, dtype=np.float32)
+            self.buffer.add(obs, a_np, reward, next_obs, bool(terminated), first)
+            self._ep_return += reward
+            self.agent_steps += 1
+
+            if self.agent_steps >= c.seed_steps and self.buffer.can_sample():
+                n = 1
+                if self.agent_steps == c.seed_steps and c.seed_steps > 0:  # TD-MPC v1 pretrains once seeded
+                    n = c.seed_steps if c.seed_updates < 0 else max(c.seed_updates, 1)
+                for _ in range(n):
+                    m = self.update()
+                    for k, v in m.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    n_sums += 1
+                    self._last_metrics = m
+
+            if terminated or truncated or self._ep_step >= self._max_episode_steps:
+                self._episode_index += 1
+                emit({"episode_return": self._ep_return, "episode_length": self._ep_step})
+                self._obs = None
+            else:
+                self._obs = next_obs
+            if c.log_every and self.agent_steps % c.log_every == 0:
+                emit({})
+        self._env_rng_state = env.unwrapped.np_random.bit_generator.state
+        self._env_ref = weakref.ref(env)
+        snapshot = getattr(env.unwrapped, "get_snapshot", None)
+        self._env_snapshot = (None if self._obs is None or snapshot is None
+                              else {k: torch.as_tensor(v) for k, v in snapshot().items()})
+
+    def evaluate(self, env: gym.Env, n_episodes: int, seed: int) -> list[float]:
+        """Returns of ``n_episodes`` full episodes planned in eval mode (env reset seeds seed, seed+1, ...).
+
+        Uses a generator made from ``seed`` and its own warm-start mean: training is not affected (if
+        ``env`` is the training env, the next ``learn`` restores its episode first).
+        """
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        if self._env_ref is not None and self._env_ref() is env:
+            self._needs_restore = True
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([int(seed), 1]).generate_state(1)[0]))
+        returns = []
+        for i in range(n_episodes):
+            obs, _ = env.reset(seed=int(seed) + i)
+            prev_mean, ep_step, ep_return, done = None, 0, 0.0, False
+            while not done:
+                a, prev_mean = self._plan(obs, True, prev_mean, gen)
+                a_np = a.numpy().astype(np.float32)
+                for _ in range(self.config.action_repeat):
+                    obs, r, terminated, truncated, _ = env.step(a_np)
+                    ep_return += float(r)
+                    ep_step += 1
+                    done = terminated or truncated or ep_step >= self._max_episode_steps
+                    if done:
+                        break
+            returns.append(ep_return)
+        return returns
+
+    # ----------------------------------------------------------------- bookkeeping, save / load
+    def param_counts(self) -> dict[str, int]:
+        """Trainable parameters per TOLD component, and their total."""
+        counts = {k: sum(p.numel() for p in self.model.components[k].parameters()) for k in COMPONENTS}
+        counts["total"] = sum(counts.values())
+        return counts
+
+    def _state(self) -> dict[str, Any]:
+        import agents
+
+        return {
+            "algo": agents.algo_name(type(self)),
+            "format": CHECKPOINT_FORMAT,
+            "config": dataclasses.asdict(self.config),
+            "env_id": self.env_spec_id,
+            "model": self.model.state_dict(),
+            "model_target": self.model_target.state_dict(),
+            "optim": self.optim.state_dict(),
+            "pi_optim": self.pi_optim.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "counters": {"env_steps": self.env_steps, "agent_steps": self.agent_steps,
+                         "n_updates": self.n_updates, "episode_index": self._episode_index},
+            "episode": {
+                "obs": None if self._obs is None else torch.as_tensor(self._obs),
+                "ep_step": self._ep_step,
+                "ep_return": self._ep_return,
+                "prev_mean": self._prev_mean,
+                "act_prev_mean": self._act_prev_mean,
+                "env_rng_state": self._env_rng_state,
+                "env_snapshot": self._env_snapshot,
+            },
+            "rng": {"train": self._gen.get_state(), "act": self._act_gen.get_state()},
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Save the complete training state atomically (state_dicts and tensors only)."""
+        _atomic_torch_save(self._state(), path)
+
+    def _load_state(self, ckpt: dict[str, Any]) -> None:
+        if ckpt.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint format {ckpt.get('format')!r} is not {CHECKPOINT_FORMAT}")
+        self.model.load_state_dict(ckpt["model"])
+        self.model_target.load_state_dict(ckpt["model_target"])
+        self.model_target.train()
+        self.model_target.eval()
+        self.model.eval()
+        self.optim.load_state_dict(ckpt["optim"])
+        self.pi_optim.load_state_dict(ckpt["pi_optim"])
+        self.buffer.load_state_dict(ckpt["buffer"])
+        cnt = ckpt["counters"]
+        self.env_steps, self.agent_steps = int(cnt["env_steps"]), int(cnt["agent_steps"])
+        self.n_updates, self._episode_index = int(cnt["n_updates"]), int(cnt["episode_index"])
+        ep = ckpt["episode"]
+        self._obs = None if ep["obs"] is None else ep["obs"].numpy().astype(np.float32)
+        self._ep_step, self._ep_return = int(ep["ep_step"]), float(ep["ep_return"])
+        to_dev = (lambda t: None if t is None else t.to(self.device))
+        self._prev_mean, self._act_prev_mean = to_dev(ep["prev_mean"]), to_dev(ep["act_prev_mean"])
+        self._env_rng_state = ep["env_rng_state"]
+        self._env_snapshot = ep.get("env_snapshot")
+        self._gen.set_state(ckpt["rng"]["train"])
+        self._act_gen.set_state(ckpt["rng"]["act"])
+        self._needs_restore = True  # the next learn() restores the env's episode and RNG
+
+    @classmethod
+    def _from_checkpoint(cls, ckpt: dict[str, Any], env: gym.Env) -> TDMPC:
+        """Rebuild an agent from a checkpoint dict (used by ``agents.load``)."""
+        agent = cls(env, config_from_dict(cls.config_class, ckpt["config"]))
+        agent._load_state(ckpt)
+        return agent
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(preset={self.config.preset!r}, env_steps={self.env_steps}, "
+                f"params={self.param_counts()['total']})")
+

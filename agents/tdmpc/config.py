@@ -1,0 +1,119 @@
+"""TD-MPC configuration: defaults are the published TD-MPC v1 hyperparameters (Hansen, Wang, Su, ICML 2022).
+
+Step units follow TD-MPC v1: ``seed_steps`` and the two schedules count *agent* steps (one plan, one
+action held for ``action_repeat`` environment steps); everything reported (``agent.env_steps``, the
+``n_env_steps`` of ``learn``) counts environment steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass
+class TDMPCConfig:
+    """Every field can be overridden by name (``agents.make("tdmpc", env, batch_size=256)``)."""
+
+    preset: str = "paper"
+    seed: int = 0
+    device: str = "cpu"
+    num_threads: int = 0  # torch.set_num_threads; 0 leaves torch's default alone
+    # environment interaction
+    action_repeat: int = 4
+    seed_steps: int = 5000  # agent steps of uniform random actions before planning
+    seed_updates: int = -1  # updates done at once when seeding ends; -1: seed_steps (TD-MPC v1)
+    discount: float = 0.99
+    # planning (MPPI-weighted CEM)
+    iterations: int = 6
+    num_samples: int = 512
+    num_elites: int = 64
+    mixture_coef: float = 0.05  # fraction of num_samples drawn from the policy prior
+    min_std: float = 0.05  # std of the policy prior's noise
+    max_std: float = 2.0  # initial (and largest) std of the sampling distribution
+    temperature: float = 0.5
+    momentum: float = 0.1
+    std_schedule_init: float = 0.5  # std floor: linear(init -> min_std) over std_schedule_steps
+    std_schedule_steps: int = 25000
+    horizon_schedule_init: int = 1  # planning horizon: linear(init -> horizon) over horizon_schedule_steps
+    horizon_schedule_steps: int = 25000
+    noise_clip: float = 0.3  # clip of the policy prior's noise (TruncatedNormal.sample(clip=0.3))
+    # learning
+    horizon: int = 5
+    batch_size: int = 512
+    max_buffer_size: int = 1_000_000
+    lr: float = 1e-3
+    grad_clip_norm: float = 10.0
+    consistency_coef: float = 2.0
+    reward_coef: float = 0.5
+    value_coef: float = 0.1
+    rho: float = 0.5
+    per_alpha: float = 0.6
+    per_beta: float = 0.4
+    per_eps: float = 1e-6
+    update_freq: int = 2  # EMA of the target every update_freq updates
+    tau: float = 0.01
+    # architecture
+    enc_dim: int = 256
+    mlp_dim: int = 512
+    latent_dim: int = 50
+    # logging: also log every `log_every` agent steps (0: only at episode ends)
+    log_every: int = 0
+
+    def validate(self) -> None:
+        """Raise ValueError for values the algorithm cannot run with."""
+        positive = ["action_repeat", "iterations", "num_samples", "num_elites", "horizon", "batch_size",
+                    "max_buffer_size", "enc_dim", "mlp_dim", "latent_dim", "update_freq",
+                    "horizon_schedule_init"]
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_elites > self.num_samples + int(self.mixture_coef * self.num_samples):
+            raise ValueError(f"num_elites ({self.num_elites}) must be <= the number of candidates "
+                             f"num_samples + mixture_coef*num_samples")
+        for name in ["seed_steps", "num_threads", "log_every", "std_schedule_steps", "horizon_schedule_steps"]:
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ["discount", "rho", "tau", "mixture_coef", "momentum"]:
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.max_buffer_size < 2 * self.horizon:
+            raise ValueError(f"max_buffer_size must be >= 2*horizon, got {self.max_buffer_size}")
+        if not 0.0 < self.min_std <= self.max_std:
+            raise ValueError(f"need 0 < min_std <= max_std, got {self.min_std}, {self.max_std}")
+        if self.device != "cpu" and not self.device.startswith("cuda"):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+
+
+#: Presets as overrides of the published defaults.
+TDMPC_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    # Sized so that one agent step (plan + one update) stays near 50 ms on 2 CPU cores
+    # (benchmarks/speed/agent_step.py measures it). One torch thread: at these sizes a second thread
+    # gains little, and parallel runs on a shared machine make multi-threaded torch collapse (spin waits).
+    "cpu": {
+        "enc_dim": 128,
+        "mlp_dim": 128,
+        "num_samples": 256,
+        "num_elites": 32,
+        "iterations": 4,
+        "batch_size": 128,
+        "num_threads": 1,
+    },
+    # Tiny: tests and smoke sweeps (a 2000-env-step run takes seconds).
+    "smoke": {
+        "enc_dim": 32,
+        "mlp_dim": 32,
+        "latent_dim": 16,
+        "num_samples": 32,
+        "num_elites": 8,
+        "iterations": 2,
+        "batch_size": 32,
+        "seed_steps": 100,
+        "seed_updates": 20,
+        "std_schedule_steps": 500,
+        "horizon_schedule_steps": 500,
+        "max_buffer_size": 100_000,
+        "num_threads": 1,
+    },
+}

@@ -1,0 +1,286 @@
+"""``gmdp-bench``: run benchmark sweeps into a results store, follow them, plot and report them.
+
+    gmdp-bench list
+    gmdp-bench run --algos eq-tdmpc:O,tdmpc --envs GMDP/PointMass3D-1ball-v0 --seeds 5 --out runs
+    gmdp-bench status runs
+    gmdp-bench plot runs --out runs/plots
+    gmdp-bench report runs
+
+Exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Sequence
+
+# Headless by default: MuJoCo otherwise tries GLFW/X11 (and warns) when an env module loads. Set before
+# any env import; worker processes inherit it.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from benchmarks.spec import DEFAULT_EVAL_EPISODES, DEFAULT_STEPS, SpecError
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (the usage text goes to --help, not to every error)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _steps(text: str) -> int:
+    """Positive integer; accepts 1e5 and 100_000."""
+    try:
+        f = float(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if not f.is_integer() or f < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return int(f)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser (exposed for documentation and tests)."""
+    p = _Parser(prog="gmdp-bench", description=__doc__.split("\n\n")[0],
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sub.add_parser("list", help="environments (dims, groups), algorithms and presets",
+                   description="List the environments (id, dims, exact group, groups available), "
+                               "algorithms and presets.")
+
+    r = sub.add_parser("run", help="run a sweep (algos x envs x seeds) into a results directory",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Run every (algorithm, env, seed) into DIR; finished runs are skipped "
+                                   "and partial ones resume from their checkpoint.",
+                       epilog="--set rule: key=value goes to every selected algorithm whose config has "
+                              "the key;\nan unknown key for all selected algorithms is an error. Values are "
+                              "typed by the\nagent's config (non-numeric for a number is an error). "
+                              "Use --algos eq-tdmpc:O for\nthe group, --seeds for the seed, --preset for "
+                              "the preset.\n\nDefaults per preset: steps "
+                              + ", ".join(f"{k} {v:,}" for k, v in DEFAULT_STEPS.items())
+                              + "; eval episodes "
+                              + ", ".join(f"{k} {v}" for k, v in DEFAULT_EVAL_EPISODES.items())
+                              + "; eval every steps/10.")
+    r.add_argument("--algos", required=True,
+                   help="comma list; a group per eq algorithm as NAME:GROUP, e.g. eq-tdmpc:O,eq-tdmpc:I,tdmpc")
+    r.add_argument("--envs", required=True, help="comma list of env ids (see `gmdp-bench list`)")
+    seeds = r.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
+    seeds.add_argument("--seed-list", help="explicit seeds, e.g. 0,3,7")
+    r.add_argument("--steps", type=_steps, help="environment steps per run (counting action repeat)")
+    r.add_argument("--preset", default="cpu", help="agent preset: paper, cpu or smoke (default cpu)")
+    r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override (repeatable); see the rule below")
+    r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default steps/10)")
+    r.add_argument("--eval-episodes", type=_positive_int, help="episodes per evaluation")
+    r.add_argument("--out", required=True, metavar="DIR", help="results directory (created if needed)")
+    r.add_argument("--workers", type=_positive_int, default=1, help="parallel runs (local launcher; default 1)")
+    r.add_argument("--threads", type=_positive_int, default=1,
+                   help="torch threads per run, also its Ray num_cpus (default 1: small networks gain little "
+                        "from more, and oversubscribed cores slow torch down 10x; use --workers for throughput)")
+    r.add_argument("--launcher", choices=("local", "ray"), default="local", help="default local")
+    r.add_argument("--address", help="Ray cluster address (host:port or auto); default: start a local one")
+    r.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                   help="progress bars (auto: when stderr is a terminal)")
+
+    s = sub.add_parser("status", help="state of every run in DIR",
+                       description="Each run's state: done, running, partial (last step), failed (reason).")
+    s.add_argument("dir", metavar="DIR")
+
+    pl = sub.add_parser("plot", help="rliable figures (PNG and PDF)",
+                        description="Aggregate metrics with 95%% CIs, sample-efficiency curves per env, "
+                                    "performance profiles and probability of improvement over tdmpc.")
+    pl.add_argument("dir", metavar="DIR")
+    pl.add_argument("--out", metavar="OUTDIR", help="figure directory (default DIR/plots)")
+    pl.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap replications (default 2000)")
+    pl.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+
+    rp = sub.add_parser("report", help="markdown table per env and algorithm",
+                        description="Final score with 95%% CI, IQM, steps to 80%% of the best final score, "
+                                    "wall time, steps/s and parameter counts; printed and written.")
+    rp.add_argument("dir", metavar="DIR")
+    rp.add_argument("--out", metavar="FILE", help="markdown file (default DIR/report.md)")
+    rp.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap replications (default 2000)")
+    rp.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    return p
+
+
+def _fail(message: str) -> int:
+    print(f"gmdp-bench: error: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def cmd_list() -> int:
+    """Print envs, algorithms and presets."""
+    from benchmarks import spec
+
+    print("Environments:")
+    print(f"  {'id':36s} {'obs':>4s} {'act':>4s} {'dim':>3s} {'exact':6s} groups")
+    for e in spec.env_ids():
+        info = spec.env_info(e)
+        groups = ",".join(info["available_groups"])
+        print(f"  {e:36s} {info['obs_dim']:4d} {info['act_dim']:4d} {info['dim'] or '-':>3} "
+              f"{info['exact_group'] or '-':6s} {groups}")
+    print("Algorithms:")
+    for a in spec.algo_names():
+        try:
+            takes = " (takes a group: NAME:GROUP)" if "group" in spec.config_fields(a) else ""
+        except SpecError as ex:
+            takes = f" (unavailable: {ex})"
+        print(f"  {a}{takes}")
+    print("Presets:")
+    for pr in spec.preset_names():
+        print(f"  {pr}  (default steps {spec.DEFAULT_STEPS.get(pr, '?'):,})")
+    return EXIT_OK
+
+
+def _check_existing(specs: list, out: Path) -> None:
+    """An existing run keeps its eval protocol: a sweep asking for another one is refused up front."""
+    from benchmarks.store import RunFiles
+
+    for sp in specs:
+        meta = RunFiles(out / sp.run_id).read_meta()
+        if not meta:
+            continue
+        for key in ("eval_every", "eval_episodes"):
+            if meta.get(key) is not None and meta[key] != getattr(sp, key):
+                raise SpecError(f"run {sp.run_id} in {out} was started with {key.replace('_', '-')} "
+                                f"{meta[key]}, not {getattr(sp, key)}; use another --out or the same value")
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    """Validate the whole sweep, then run it."""
+    from benchmarks import spec
+    from benchmarks.launchers import run_sweep
+
+    try:
+        out = spec.check_out_dir(a.out)
+        if a.address and a.launcher != "ray":
+            raise SpecError("--address only applies to --launcher ray")
+        threads = a.threads
+        specs = spec.build_sweep(a.algos, a.envs, a.seeds, a.seed_list, a.preset, a.steps, a.eval_every,
+                                 a.eval_episodes, a.sets, threads)
+        _check_existing(specs, out)
+    except SpecError as e:
+        return _fail(str(e))
+    show = {"auto": None, "always": True, "never": False}[a.progress]
+    results = run_sweep(specs, out, launcher=a.launcher, workers=a.workers, address=a.address,
+                        show_progress=show)
+    counts: dict[str, int] = {}
+    for r in results:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    summary = ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+    print(f"sweep: {len(results)} runs: {summary}  ->  {out}")
+    bad = [r for r in results if r["status"] == "failed"]
+    for r in bad:
+        print(f"  FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+    for r in results:
+        if r["status"] == "locked":
+            print(f"  skipped {r['run_id']}: another process is running it", file=sys.stderr)
+    return EXIT_FAILED if bad else EXIT_OK
+
+
+def _existing_dir(path: str) -> Path:
+    p = Path(path)
+    if not p.is_dir():
+        raise SpecError(f"no results directory {path!r}")
+    return p
+
+
+def cmd_status(a: argparse.Namespace) -> int:
+    """One line per run: state, steps, last eval, reason."""
+    from benchmarks.store import RunFiles, load_runs
+
+    try:
+        root = _existing_dir(a.dir)
+    except SpecError as e:
+        return _fail(str(e))
+    runs = load_runs(root)
+    if not len(runs):
+        print(f"no runs in {root}")
+        return EXIT_OK
+    width = max(len(r) for r in runs["run_id"])
+    for r in runs.itertuples(index=False):
+        files = RunFiles(Path(r.path))
+        meta = files.read_meta() or {}
+        last = meta.get("last_eval")
+        steps = r.env_steps
+        if r.status == "running":  # live step from the worker's progress file, newer than run.json's
+            prog = files.read_progress() or {}
+            steps = max(steps, int(prog.get("env_step") or 0))
+        line = f"{r.run_id:{width}s}  {r.status:8s} {steps:>9,}/{int(r.target_steps or 0):,}"
+        if last is not None:
+            line += f"  eval {last:7.1f}"
+        if r.status == "failed" and r.error:
+            line += f"  {r.error}"
+        print(line)
+    counts = runs["status"].value_counts().to_dict()
+    print("total: " + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
+    return EXIT_OK
+
+
+def cmd_plot(a: argparse.Namespace) -> int:
+    """Write the rliable figures."""
+    from benchmarks.plots import make_plots
+
+    try:
+        root = _existing_dir(a.dir)
+        out = Path(a.out) if a.out else root / "plots"
+        paths = make_plots(root, out, reps=a.reps, seed=a.seed)
+    except (SpecError, ValueError) as e:
+        return _fail(str(e).splitlines()[0])
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
+def cmd_report(a: argparse.Namespace) -> int:
+    """Print the markdown report and write it to a file."""
+    from benchmarks.report import render
+    from benchmarks.store import atomic_write_text
+
+    try:
+        root = _existing_dir(a.dir)
+        text = render(root, reps=a.reps, seed=a.seed)
+    except (SpecError, ValueError) as e:
+        return _fail(str(e).splitlines()[0])
+    out = Path(a.out) if a.out else root / "report.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, text + "\n")
+    print(text)
+    print(f"(written to {out})", file=sys.stderr)
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point of ``gmdp-bench``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    if args.command == "list":
+        return cmd_list()
+    if args.command == "run":
+        return cmd_run(args)
+    if args.command == "status":
+        return cmd_status(args)
+    if args.command == "plot":
+        return cmd_plot(args)
+    return cmd_report(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

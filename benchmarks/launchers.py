@@ -1,0 +1,244 @@
+"""Launchers: run a sweep's runs as independent processes, locally or as Ray tasks, with progress bars.
+
+Both launchers hand each run to :func:`benchmarks.runner.execute_run` in a separate process and follow
+progress through the store (each run's ``progress.json``), so the parent needs nothing from the workers
+but the shared results directory (on a cluster: a shared file system).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from benchmarks.runner import DONE, FAILED, LOCKED, SKIPPED, child_main, execute_run, is_done
+from benchmarks.spec import RunSpec
+from benchmarks.store import RunFiles, RunLock, RunLocked
+
+LAUNCHERS = ("local", "ray")
+_POLL_S = 0.5
+
+
+class SweepProgress:
+    """tqdm bars: one for the sweep (runs finished) and one per active run (env steps, eval, steps/s, ETA)."""
+
+    def __init__(self, specs: Sequence[RunSpec], root: Path, enabled: bool) -> None:
+        self.root = root
+        self.enabled = enabled
+        self.bars: dict[str, Any] = {}
+        self._shown: dict[str, tuple[Any, ...]] = {}
+        self._free_positions: list[int] = []
+        self._next_position = 1
+        self.overall = None
+        if enabled:
+            from tqdm.auto import tqdm
+
+            self._tqdm = tqdm
+            self.overall = tqdm(total=len(specs), desc="sweep", unit="run", position=0, dynamic_ncols=True)
+
+    def start(self, spec: RunSpec) -> None:
+        if not self.enabled:
+            return
+        pos = self._free_positions.pop(0) if self._free_positions else self._next_position
+        self._next_position = max(self._next_position, pos + 1)
+        self.bars[spec.run_id] = self._tqdm(total=spec.steps, desc=spec.run_id[:48], unit="step",
+                                            position=pos, leave=False, dynamic_ncols=True)
+
+    def poll(self, run_ids: Sequence[str]) -> None:
+        if not self.enabled:
+            return
+        for rid in run_ids:
+            bar = self.bars.get(rid)
+            prog = RunFiles(self.root / rid).read_progress()
+            if bar is None or not prog:
+                continue
+            n = int(prog.get("env_step") or 0)
+            state = (n, prog.get("last_eval"), prog.get("steps_per_s"))
+            if self._shown.get(rid) == state:
+                continue  # nothing new: do not redraw (keeps logs short when stderr is a file)
+            self._shown[rid] = state
+            if n != bar.n:
+                bar.update(n - bar.n)
+            post = {}
+            if prog.get("last_eval") is not None:
+                post["eval"] = f"{prog['last_eval']:.1f}"
+            if prog.get("steps_per_s") is not None:
+                post["sps"] = f"{prog['steps_per_s']:.1f}"
+            if post:
+                bar.set_postfix(post, refresh=False)
+            bar.refresh()
+
+    def finish(self, spec: RunSpec, result: dict[str, Any]) -> None:
+        msg = f"{result['status']:>7}  {spec.run_id}"
+        if result.get("error"):
+            msg += f"  ({result['error']})"
+        if not self.enabled:
+            print(msg, file=sys.stderr, flush=True)
+            return
+        bar = self.bars.pop(spec.run_id, None)
+        if bar is not None:
+            self._free_positions.append(bar.pos if bar.pos >= 0 else -bar.pos)
+            self._free_positions.sort()
+            bar.close()
+        self.overall.write(msg, file=sys.stderr)
+        self.overall.update(1)
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+        if self.overall is not None:
+            self.overall.close()
+
+
+def _outcome_from_store(spec: RunSpec, root: Path, exitcode: int | None) -> dict[str, Any]:
+    """Result of a finished worker, from run.json; a worker that died by a signal is recorded failed."""
+    files = RunFiles(root / spec.run_id)
+    if exitcode == 3:
+        return {"run_id": spec.run_id, "status": LOCKED, "error": "locked by another process", "env_steps": None}
+    if exitcode == 4:
+        return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": None}
+    meta = files.read_meta() or {}
+    status = meta.get("status")
+    if exitcode in (0, 1) and status in (DONE, FAILED):
+        err = (meta.get("error") or {}).get("message") if status == FAILED else None
+        return {"run_id": spec.run_id, "status": status, "error": err, "env_steps": meta.get("env_steps")}
+    why = (f"worker process killed by signal {-exitcode}" if exitcode is not None and exitcode < 0
+           else f"worker process exited with code {exitcode}")
+    _record_crash(files, why)
+    return {"run_id": spec.run_id, "status": FAILED, "error": why, "env_steps": meta.get("env_steps")}
+
+
+def _record_crash(files: RunFiles, why: str) -> None:
+    """Mark a run failed after its worker died (only if nobody else holds it now)."""
+    try:
+        with RunLock(files.dir):
+            meta = files.read_meta() or {}
+            if meta.get("status") in ("running", "pending", None):
+                meta.update(status="failed", error={"type": "WorkerDied", "message": why, "traceback": ""})
+                files.write_meta(meta)
+    except (RunLocked, FileNotFoundError):
+        pass
+
+
+def _proc_entry(spec: RunSpec, root: str) -> None:
+    sys.exit(child_main(spec, root))
+
+
+def run_local(specs: Sequence[RunSpec], root: Path, workers: int = 1,
+              progress: SweepProgress | None = None) -> list[dict[str, Any]]:
+    """Run each spec in its own fresh (spawned) process, at most ``workers`` at a time."""
+    ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch/MuJoCo state, crash isolation
+    pending = list(specs)
+    active: dict[str, tuple[Any, RunSpec]] = {}
+    results: list[dict[str, Any]] = []
+    try:
+        while pending or active:
+            while pending and len(active) < workers:
+                spec = pending.pop(0)
+                p = ctx.Process(target=_proc_entry, args=(spec, str(root)), name=f"gmdp-run-{spec.run_id}")
+                p.start()
+                active[spec.run_id] = (p, spec)
+                if progress:
+                    progress.start(spec)
+            time.sleep(_POLL_S)
+            if progress:
+                progress.poll(list(active))
+            for rid, (p, spec) in list(active.items()):
+                if p.exitcode is not None:
+                    p.join()
+                    res = _outcome_from_store(spec, root, p.exitcode)
+                    results.append(res)
+                    del active[rid]
+                    if progress:
+                        progress.finish(spec, res)
+    finally:
+        for p, _ in active.values():  # interrupted: stop workers; their runs stay resumable
+            p.terminate()
+        for p, _ in active.values():
+            p.join(timeout=10)
+    return results
+
+
+def _ray_entry(spec: RunSpec, root: str) -> dict[str, Any]:
+    return execute_run(spec, root)
+
+
+def run_ray(specs: Sequence[RunSpec], root: Path, address: str | None = None,
+            progress: SweepProgress | None = None) -> list[dict[str, Any]]:
+    """Run each spec as a Ray task with ``num_cpus = spec.threads``.
+
+    ``address``: an existing cluster (``host:port`` or ``auto``); None starts a local Ray instance for
+    this sweep. Workers must see ``root`` at the same path (a shared file system on a real cluster).
+    """
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("the ray launcher needs ray: pip install 'gmdp[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                  "configure_logging": False}
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(**kwargs)
+    try:
+        by_ref: dict[Any, RunSpec] = {}
+        for spec in specs:
+            task = ray.remote(num_cpus=spec.threads, max_retries=0)(_ray_entry)
+            by_ref[task.remote(spec, str(root))] = spec
+            if progress:
+                progress.start(spec)
+        results: list[dict[str, Any]] = []
+        while by_ref:
+            done, _ = ray.wait(list(by_ref), num_returns=1, timeout=_POLL_S)
+            if progress:
+                progress.poll([s.run_id for s in by_ref.values()])
+            for ref in done:
+                spec = by_ref.pop(ref)
+                try:
+                    res = ray.get(ref)
+                except Exception as e:  # the worker died (OOM, node lost): record it, go on
+                    why = f"ray task failed: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                    _record_crash(RunFiles(root / spec.run_id), why)
+                    res = {"run_id": spec.run_id, "status": FAILED, "error": why, "env_steps": None}
+                results.append(res)
+                if progress:
+                    progress.finish(spec, res)
+        return results
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run_sweep(specs: Sequence[RunSpec], root: str | os.PathLike[str], launcher: str = "local",
+              workers: int = 1, address: str | None = None, show_progress: bool | None = None
+              ) -> list[dict[str, Any]]:
+    """Run a validated sweep into ``root``; returns one result dict per run (status done/failed/...)."""
+    if launcher not in LAUNCHERS:
+        raise ValueError(f"unknown launcher {launcher!r}; allowed: {', '.join(LAUNCHERS)}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    root = Path(root).absolute()
+    root.mkdir(parents=True, exist_ok=True)
+    enabled = sys.stderr.isatty() if show_progress is None else show_progress
+    # Finished runs are skipped here, without starting a worker (the worker checks again under the lock).
+    results = [{"run_id": s.run_id, "status": SKIPPED, "error": None, "env_steps": None}
+               for s in specs if is_done(RunFiles(root / s.run_id), s.steps)]
+    skipped = {r["run_id"] for r in results}
+    todo = [s for s in specs if s.run_id not in skipped]
+    prog = SweepProgress(todo, root, enabled)
+    try:
+        if not todo:
+            return results
+        if launcher == "local":
+            return results + run_local(todo, root, workers, prog)
+        return results + run_ray(todo, root, address, prog)
+    finally:
+        prog.close()
+
+
+__all__ = ["LAUNCHERS", "run_sweep", "run_local", "run_ray", "SweepProgress", "SKIPPED"]

@@ -1,0 +1,241 @@
+"""rliable figures of a results store: aggregates, sample-efficiency curves, profiles, P(improvement).
+
+Scores are returns / 1000 (the suite's maximum return). A run's score at an eval step is the mean over
+that step's eval episodes. rliable 1.2 ignores ``random_state``, so the global NumPy RNG is seeded right
+before every bootstrap call: a fixed ``seed`` gives identical CIs. rliable draws no legends; we add them.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+METRIC_NAMES = ("IQM", "Mean", "Median", "Optimality Gap")
+DEFAULT_REPS = 2000
+BASELINE_ALGO = "tdmpc"
+
+
+def _as_frame(data: pd.DataFrame | str | os.PathLike[str]) -> pd.DataFrame:
+    if isinstance(data, pd.DataFrame):
+        return data
+    from benchmarks.store import load
+
+    return load(data)
+
+
+def per_run_scores(df: pd.DataFrame) -> pd.DataFrame:
+    """Mean score over the eval episodes of each (label, env, seed, env_step)."""
+    if not len(df):
+        return pd.DataFrame(columns=["label", "env", "seed", "env_step", "score"])
+    return (df.groupby(["label", "env", "seed", "env_step"], as_index=False)["score"].mean()
+            .sort_values(["label", "env", "seed", "env_step"], ignore_index=True))
+
+
+def final_score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str]]:
+    """Final scores per label as a (runs, tasks) matrix, and the task (env) order.
+
+    Tasks are the envs every label has runs on. A run's final score is its score at the last eval step
+    that all runs of its (label, env) reached, so partial runs do not compare later steps with earlier
+    ones. rliable needs one run count per matrix: each label keeps its first ``n`` seeds in every env,
+    ``n`` being its smallest seed count over the tasks.
+    """
+    scores = per_run_scores(df)
+    if not len(scores):
+        return {}, []
+    labels = sorted(scores["label"].unique())
+    envs = sorted(set.intersection(*(set(scores.loc[scores["label"] == lb, "env"]) for lb in labels)))
+    dropped = sorted(set(scores["env"]) - set(envs))
+    if dropped:
+        warnings.warn(f"envs not run by every algorithm are left out of the aggregates: {dropped}",
+                      stacklevel=2)
+    out: dict[str, np.ndarray] = {}
+    for lb in labels:
+        cols = []
+        for env in envs:
+            s = scores[(scores["label"] == lb) & (scores["env"] == env)]
+            final_step = s.groupby("seed")["env_step"].max().min()
+            at = s[s["env_step"] == final_step].sort_values("seed")
+            cols.append(at["score"].to_numpy())
+        n = min(len(c) for c in cols)
+        out[lb] = np.stack([c[:n] for c in cols], axis=1)
+    return out, envs
+
+
+def _seeded(seed: int) -> None:
+    # rliable 1.2 draws bootstrap indices from the global RNG whatever random_state says.
+    np.random.seed(seed)
+
+
+def aggregate_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0
+                        ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """IQM, mean, median, optimality gap of final scores: points (4,) and 95% CIs (2, 4) per label."""
+    from rliable import library as rly, metrics
+
+    mats, _ = final_score_matrices(df)
+    def agg(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x),
+                         metrics.aggregate_median(x), metrics.aggregate_optimality_gap(x)])
+    _seeded(seed)
+    return rly.get_interval_estimates(mats, agg, reps=reps)
+
+
+def curve_estimates(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int = 0
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per label on ``env``: (env steps (n,), IQM (n,), 95% CI (2, n)) over the steps all seeds reached."""
+    from rliable import library as rly, metrics
+
+    scores = per_run_scores(df[df["env"] == env])
+    out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for lb in sorted(scores["label"].unique()):
+        s = scores[scores["label"] == lb]
+        table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
+        if table.shape[1] == 0:
+            continue
+        steps = table.columns.to_numpy(dtype=np.int64)
+        arr = table.to_numpy()[:, None, :]  # (runs, tasks=1, steps)
+        def iqm_per_step(x: np.ndarray) -> np.ndarray:
+            return np.array([metrics.aggregate_iqm(x[..., t]) for t in range(x.shape[-1])])
+        _seeded(seed)
+        point, interval = rly.get_interval_estimates({lb: arr}, iqm_per_step, reps=reps)
+        out[lb] = (steps, point[lb], interval[lb])
+    return out
+
+
+def profile_estimates(df: pd.DataFrame, taus: np.ndarray | None = None, reps: int = DEFAULT_REPS,
+                      seed: int = 0) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Score-distribution performance profiles of final scores: taus (n,), profile (n,), CIs (2, n)."""
+    from rliable import library as rly
+
+    mats, _ = final_score_matrices(df)
+    taus = np.linspace(0.0, 1.0, 41) if taus is None else np.asarray(taus, dtype=float)
+    _seeded(seed)
+    profiles, cis = rly.create_performance_profile(mats, taus, reps=reps)
+    return taus, profiles, cis
+
+
+def improvement_pairs(labels: Sequence[str], algo_of: Mapping[str, str],
+                      baseline: str = BASELINE_ALGO) -> list[tuple[str, str]]:
+    """(eq label, baseline label) pairs: every ``eq-*`` variant against the plain baseline algorithm.
+
+    The baseline label is the one of ``baseline`` without overrides if present, else the first one.
+    """
+    base = sorted(lb for lb in labels if algo_of.get(lb) == baseline)
+    if not base:
+        return []
+    ref = baseline if baseline in base else base[0]
+    return [(lb, ref) for lb in sorted(labels) if str(algo_of.get(lb, "")).startswith("eq-")]
+
+
+def improvement_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0,
+                          baseline: str = BASELINE_ALGO
+                          ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """P(eq variant > baseline) on final scores, keyed ``"X,Y"``: point and 95% CI (2,) per pair."""
+    from rliable import library as rly, metrics
+
+    mats, _ = final_score_matrices(df)
+    algo_of = dict(zip(df["label"], df["algo"])) if len(df) else {}
+    pairs = improvement_pairs(list(mats), algo_of, baseline)
+    point: dict[str, float] = {}
+    interval: dict[str, np.ndarray] = {}
+    for x, y in pairs:
+        _seeded(seed)
+        p, ci = rly.get_interval_estimates({f"{x},{y}": (mats[x], mats[y])},
+                                           metrics.probability_of_improvement, reps=reps)
+        point.update({k: float(np.ravel(v)[0]) for k, v in p.items()})
+        interval.update({k: np.ravel(v) for k, v in ci.items()})  # (2,): lower, upper
+    return point, interval
+
+
+def _colors(labels: Sequence[str]) -> dict[str, Any]:
+    import seaborn as sns
+
+    labels = sorted(labels)
+    return dict(zip(labels, sns.color_palette("colorblind", n_colors=max(len(labels), 1))))
+
+
+def _save(fig: Any, out: Path, name: str, formats: Sequence[str]) -> list[Path]:
+    paths = []
+    for fmt in formats:
+        p = out / f"{name}.{fmt}"
+        # Render to a temporary name and rename: a reader never sees a half-written figure.
+        tmp = out / f".{name}.{os.getpid()}.tmp.{fmt}"
+        fig.savefig(tmp, bbox_inches="tight", dpi=150, format=fmt)
+        os.replace(tmp, p)
+        paths.append(p)
+    return paths
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-._" else "_" for c in text)
+
+
+def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.PathLike[str],
+               reps: int = DEFAULT_REPS, seed: int = 0, formats: Sequence[str] = ("png", "pdf")
+               ) -> list[Path]:
+    """Write every figure of the store (or long DataFrame) ``data`` into ``out_dir``; returns the paths.
+
+    Figures: ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``curve_<env>`` (IQM vs env steps,
+    one per env), ``profile`` (performance profiles), ``improvement`` (P(eq > tdmpc); only when both exist).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import plot_utils
+
+    df = _as_frame(data)
+    if not len(df):
+        raise ValueError(f"no evaluation results found in {data if not isinstance(data, pd.DataFrame) else 'frame'}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    colors = _colors(df["label"].unique())
+    written: list[Path] = []
+
+    point, interval = aggregate_estimates(df, reps, seed)
+    labels = sorted(point)
+    fig, _ = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
+                                                colors=colors, xlabel="Normalized score (return / 1000)",
+                                                subfigure_width=3.6,
+                                                # at least ~2 in tall, so the x label clears the ticks
+                                                row_height=max(0.5, 2.0 / len(labels)),
+                                                xlabel_y_coordinate=-0.15)
+    written += _save(fig, out, "aggregate", formats)
+    plt.close(fig)
+
+    for env in sorted(df["env"].unique()):
+        curves = curve_estimates(df, env, reps, seed)
+        if not curves:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for lb, (steps, pt, ci) in curves.items():
+            plot_utils.plot_sample_efficiency_curve(steps, {lb: pt}, {lb: ci}, algorithms=[lb],
+                                                    colors=colors, ax=ax, xlabel="Environment steps",
+                                                    ylabel="IQM normalized score", labelsize="large",
+                                                    ticklabelsize="large")
+        ax.set_title(env)
+        ax.legend(loc="best", fontsize="medium")
+        written += _save(fig, out, f"curve_{_slug(env)}", formats)
+        plt.close(fig)
+
+    taus, profiles, cis = profile_estimates(df, reps=reps, seed=seed)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, colors=colors, ax=ax,
+                                         xlabel=r"Normalized score $\tau$",
+                                         ylabel=r"Fraction of runs with score $> \tau$",
+                                         labelsize="large", ticklabelsize="large")
+    ax.legend(loc="best", fontsize="medium")
+    written += _save(fig, out, "profile", formats)
+    plt.close(fig)
+
+    p_imp, ci_imp = improvement_estimates(df, reps, seed)
+    if p_imp:
+        fig, ax = plt.subplots(figsize=(5, 1.0 + 0.6 * len(p_imp)))
+        plot_utils.plot_probability_of_improvement(p_imp, ci_imp, ax=ax)
+        written += _save(fig, out, "improvement", formats)
+        plt.close(fig)
+    return written

@@ -1,0 +1,104 @@
+"""Markdown report of a results store: one table per env, one row per algorithm variant."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from benchmarks.plots import DEFAULT_REPS, _seeded, per_run_scores
+from benchmarks.store import load, load_runs
+
+THRESHOLD = 0.8  # "steps to 80% of the best final score"
+
+
+def _fmt_duration(seconds: float | None) -> str:
+    if seconds is None or not np.isfinite(seconds):
+        return "—"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def _fmt_int(n: float | None) -> str:
+    return "—" if n is None or not np.isfinite(n) else f"{int(n):,}"
+
+
+def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAULT_REPS,
+              seed: int = 0) -> pd.DataFrame:
+    """Summary rows of ``env``: one per label, with the report's columns (numbers, not strings)."""
+    from rliable import library as rly, metrics
+
+    scores = per_run_scores(df[df["env"] == env])
+    labels = sorted(set(scores["label"]) | set(runs.loc[runs["env"] == env, "label"]))
+    finals: dict[str, np.ndarray] = {}
+    final_step: dict[str, int] = {}
+    curves: dict[str, pd.Series] = {}
+    for lb in labels:
+        s = scores[scores["label"] == lb]
+        if not len(s):
+            continue
+        step = int(s.groupby("seed")["env_step"].max().min())
+        final_step[lb] = step
+        finals[lb] = s.loc[s["env_step"] == step].sort_values("seed")["score"].to_numpy()
+        table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
+        curves[lb] = table.mean(axis=0)
+    best = max((float(v.mean()) for v in finals.values()), default=float("nan"))
+    rows = []
+    for lb in labels:
+        r = runs[(runs["env"] == env) & (runs["label"] == lb)]
+        row = {"algorithm": lb, "runs": len(r), "done": int((r["status"] == "done").sum()),
+               "failed": int((r["status"] == "failed").sum()), "final_step": final_step.get(lb),
+               "score": np.nan, "ci_low": np.nan, "ci_high": np.nan, "iqm": np.nan,
+               "steps_to_80": None,
+               "wall_s": float(r["wall_s"].astype(float).mean()) if len(r) else np.nan,
+               "steps_per_s": float(r["steps_per_s"].astype(float).mean()) if len(r) else np.nan,
+               "params": float(r["params"].astype(float).mean()) if len(r) else np.nan}
+        if lb in finals:
+            x = finals[lb][:, None]  # (runs, 1 task)
+            _seeded(seed)
+            pt, ci = rly.get_interval_estimates(
+                {lb: x}, lambda m: np.array([metrics.aggregate_mean(m), metrics.aggregate_iqm(m)]), reps=reps)
+            row.update(score=float(pt[lb][0]), iqm=float(pt[lb][1]), ci_low=float(ci[lb][0, 0]),
+                       ci_high=float(ci[lb][1, 0]))
+            if np.isfinite(best) and best > 0:
+                curve = curves[lb]
+                hit = curve[curve >= THRESHOLD * best]
+                row["steps_to_80"] = int(hit.index[0]) if len(hit) else None
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0) -> str:
+    """The markdown report of the store at ``root``."""
+    runs = load_runs(root)
+    if not len(runs):
+        raise ValueError(f"no runs found in {root}")
+    df = load(root)
+    lines = [f"# gmdp-bench report: {Path(root)}", "",
+             "Score = return / 1000, mean over the final evaluation's episodes, then over seeds; 95% CI by "
+             f"stratified bootstrap over seeds (rliable, {reps} reps, seed {seed}). IQM over seeds. "
+             f"Steps to {THRESHOLD:.0%}: first eval step where the seed-mean score reaches {THRESHOLD:.0%} "
+             "of the best final score in that env. Wall time and steps/s are per run (mean over seeds).", ""]
+    for env in sorted(runs["env"].dropna().unique()):
+        t = env_table(df, runs, env, reps, seed)
+        lines += [f"## {env}", "",
+                  "| algorithm | runs (done/failed) | final step | score [95% CI] | IQM | steps to 80% "
+                  "| wall time | steps/s | params |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in t.itertuples(index=False):
+            score = ("—" if not np.isfinite(r.score)
+                     else f"{r.score:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]")
+            iqm = "—" if not np.isfinite(r.iqm) else f"{r.iqm:.3f}"
+            sps = "—" if not np.isfinite(r.steps_per_s) else f"{r.steps_per_s:.1f}"
+            lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
+                         f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | {_fmt_duration(r.wall_s)} | "
+                         f"{sps} | {_fmt_int(r.params)} |")
+        lines.append("")
+    failed = runs[runs["status"] == "failed"]
+    if len(failed):
+        lines += ["## Failed runs", ""]
+        lines += [f"- `{r.run_id}`: {r.error}" for r in failed.itertuples(index=False)]
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,344 @@
+"""One run of a sweep: make (or resume) the agent, learn in chunks, checkpoint, evaluate, record.
+
+Order per chunk (``eval_every`` env steps): ``learn`` -> append train rows -> save checkpoint -> evaluate
+-> write eval rows (idempotent by env_step). A process killed anywhere resumes from the last checkpoint;
+since agents resume bit-exactly and evaluation uses its own RNG derived from (seed, env_step), the resumed
+run records the same eval curve as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import os
+import platform
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import traceback
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from benchmarks.spec import RunSpec
+from benchmarks.store import RunFiles, RunLock, RunLocked
+
+# Outcomes returned by execute_run.
+DONE, FAILED, SKIPPED, LOCKED, INTERRUPTED = "done", "failed", "skipped", "locked", "interrupted"
+_VERSION_PACKAGES = ("gmdp", "numpy", "torch", "escnn", "gymnasium", "mujoco", "dm_control", "shimmy",
+                     "stable_baselines3", "pandas", "rliable", "ray")
+_PROGRESS_INTERVAL_S = 1.0
+_PROGRESS_SLICE = 100  # env steps per learn() call at least (see the chunk loop)
+
+
+class NonFiniteLoss(FloatingPointError):
+    """A logged loss (or other metric) became NaN or infinite."""
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def package_versions() -> dict[str, str | None]:
+    """Installed versions of the packages that decide a result."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in _VERSION_PACKAGES:
+        try:
+            out[name] = metadata.version(name.replace("_", "-"))
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def git_info() -> dict[str, Any]:
+    """Commit of the source tree the package runs from, and whether it has uncommitted changes."""
+    root = Path(__file__).resolve().parent.parent
+    def git(*args: str) -> str | None:
+        try:
+            r = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return r.stdout.strip() if r.returncode == 0 else None
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
+def host_info() -> dict[str, Any]:
+    """Where the run ran."""
+    return {"hostname": socket.gethostname(), "platform": platform.platform(),
+            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+
+
+def eval_seed(seed: int, env_step: int) -> int:
+    """Seed of the evaluation at ``env_step``: depends on nothing but (run seed, env step)."""
+    return int(np.random.SeedSequence([int(seed), int(env_step), 0x6D6470]).generate_state(1)[0])
+
+
+def _env_spec(env: Any) -> dict[str, Any] | None:
+    spec = getattr(env, "spec", None)
+    if spec is None:
+        return None
+    try:
+        import json
+
+        return json.loads(spec.to_json())
+    except Exception:  # callables in kwargs cannot be serialised: keep the essentials
+        return {"id": spec.id, "max_episode_steps": spec.max_episode_steps, "kwargs": repr(spec.kwargs)}
+
+
+def _config_dict(config: Any) -> dict[str, Any]:
+    if dataclasses.is_dataclass(config):
+        return dataclasses.asdict(config)
+    return dict(vars(config))
+
+
+def _check_finite(row: Mapping[str, Any]) -> None:
+    for k, v in row.items():
+        if isinstance(v, (float, np.floating)) and not math.isfinite(float(v)):
+            raise NonFiniteLoss(f"non-finite {k}={v} at env_step {row.get('env_step')}")
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    if hasattr(v, "item") and getattr(v, "ndim", 1) == 0:  # 0-d torch tensors
+        return v.item()
+    return v
+
+
+def _save_checkpoint(agent: Any, path: Path) -> None:
+    """``agent.save`` into a temporary path, then rename over the old checkpoint (atomic)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    if tmp.is_dir():
+        shutil.rmtree(tmp)
+    agent.save(tmp)
+    if not tmp.exists():
+        raise RuntimeError(f"agent.save({tmp}) wrote nothing at that path")
+    if tmp.is_dir():
+        # A directory cannot replace a non-empty directory atomically: move the old one aside first
+        # (a crash in between leaves checkpoint.old, which resume picks up below).
+        old = path.with_name(path.name + ".old")
+        if path.exists():
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+
+
+def _set_threads(n: int) -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(max(1, int(n)))
+    except ImportError:
+        pass
+
+
+def execute_run(spec: RunSpec, root: str | os.PathLike[str],
+                on_progress: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Train, evaluate and record one run under ``root``; resumes from its checkpoint if there is one.
+
+    Returns ``{"run_id", "status", "error", "env_steps"}`` with status one of done, failed, skipped (was
+    already done), locked (another process holds the run). Exceptions of the agent are caught and recorded
+    in run.json as a failed run; KeyboardInterrupt leaves the run partial (resumable) and propagates.
+    """
+    files = RunFiles(Path(root) / spec.run_id)
+    files.dir.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(files.dir)
+    try:
+        lock.acquire()
+    except RunLocked as e:
+        return {"run_id": spec.run_id, "status": LOCKED, "error": str(e), "env_steps": None}
+    try:
+        return _execute_locked(spec, files, on_progress)
+    finally:
+        lock.release()
+
+
+def is_done(files: RunFiles, steps: int) -> bool:
+    """Whether the run in ``files`` finished at least ``steps`` env steps, its last eval recorded."""
+    meta = files.read_meta() or {}
+    n = int(meta.get("env_steps", 0) or 0)
+    return meta.get("status") == "done" and n >= steps and n in files.eval_steps()
+
+
+def _base_meta(spec: RunSpec) -> dict[str, Any]:
+    return {"run_id": spec.run_id, "algo": spec.algo, "group": spec.group, "label": spec.label,
+            "env": spec.env, "seed": spec.seed, "preset": spec.preset, "overrides": dict(spec.overrides),
+            "steps": spec.steps, "eval_every": spec.eval_every, "eval_episodes": spec.eval_episodes,
+            "status": "pending", "env_steps": 0, "attempts": 0, "created_at": _now(),
+            "timings": {"learn_s": 0.0, "eval_s": 0.0, "save_s": 0.0, "setup_s": 0.0, "total_s": 0.0}}
+
+
+def _execute_locked(spec: RunSpec, files: RunFiles,
+                    on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
+    meta = files.read_meta() or _base_meta(spec)
+    have_ckpt = files.checkpoint_path.exists()
+    if is_done(files, spec.steps):
+        return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": meta["env_steps"]}
+    # The protocol may be extended (more --steps) but the eval cadence of a run is fixed at its start.
+    meta.update(steps=spec.steps, status="running", error=None, ended_at=None, pid=os.getpid(),
+                attempts=int(meta.get("attempts", 0)) + 1)
+    meta.setdefault("started_at", _now())
+    meta.setdefault("history", []).append({"attempt": meta["attempts"], "started_at": _now(),
+                                           "resumed_from": None, "host": socket.gethostname()})
+    files.write_meta(meta)
+    timings = meta.setdefault("timings", {})
+    for k in ("learn_s", "eval_s", "save_s", "setup_s", "total_s"):
+        timings.setdefault(k, 0.0)
+    t_attempt = time.perf_counter()
+    last_total = 0.0
+    progress: dict[str, Any] = {"run_id": spec.run_id, "env_step": int(meta.get("env_steps", 0)),
+                                "target": spec.steps, "last_eval": meta.get("last_eval"),
+                                "steps_per_s": meta.get("steps_per_s"), "status": "running"}
+
+    def publish(force: bool = False, _last: list[float] = [0.0]) -> None:
+        now = time.monotonic()
+        if force or now - _last[0] >= _PROGRESS_INTERVAL_S:
+            _last[0] = now
+            progress["updated"] = time.time()
+            files.write_progress(progress)
+            if on_progress is not None:
+                on_progress(dict(progress))
+
+    def tick_total() -> None:
+        nonlocal last_total
+        elapsed = time.perf_counter() - t_attempt
+        timings["total_s"] += elapsed - last_total
+        last_total = elapsed
+
+    try:
+        _set_threads(spec.threads)
+        t0 = time.perf_counter()
+        import gymnasium as gym
+
+        import agents
+        import gmdp_envs  # noqa: F401  (registers the suite in this process)
+        from benchmarks.spec import _ensure_env_registered
+
+        _ensure_env_registered(spec.env)
+        env = gym.make(spec.env)
+        eval_env = gym.make(spec.env)
+        if not have_ckpt and files.dir.joinpath("checkpoint.pt.old").exists():
+            os.replace(files.dir / "checkpoint.pt.old", files.checkpoint_path)  # crash mid dir-replace
+            have_ckpt = True
+        if have_ckpt:
+            agent = agents.load(files.checkpoint_path, env)
+        else:
+            env.reset(seed=spec.seed)  # seeds the env RNG; the agent's own learn loop takes over from here
+            agent = agents.make(spec.algo, env, preset=spec.preset, seed=spec.seed, **spec.agent_overrides())
+        timings["setup_s"] += time.perf_counter() - t0
+        step = int(agent.env_steps)
+        meta["history"][-1]["resumed_from"] = step if have_ckpt else None
+        meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
+                    env_spec=_env_spec(env), versions=package_versions(), git=git_info(), host=host_info(),
+                    env_steps=step)
+        files.write_meta(meta)
+        # Rows logged after the checkpoint belong to a chunk that died before saving: it is redone.
+        files.put_train([], after_step=step)
+        if step > 0 and step not in files.eval_steps():
+            # Killed between checkpoint and eval rows: the eval of that checkpoint is still owed.
+            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress)
+        while step < spec.steps:
+            target = min(spec.steps, (step // spec.eval_every + 1) * spec.eval_every)
+            rows: list[dict[str, Any]] = []
+
+            def log(d: Mapping[str, Any], _rows: list[dict[str, Any]] = rows) -> None:
+                row = {k: _plain(v) for k, v in d.items()}
+                row["wall_time"] = time.time()
+                _check_finite(row)
+                _rows.append(row)
+                if "env_step" in row:
+                    progress["env_step"] = int(row["env_step"])
+                if row.get("steps_per_s") is not None:
+                    progress["steps_per_s"] = float(row["steps_per_s"])
+                publish()
+
+            # learn continues exactly where it stopped, so the chunk is trained in slices purely to report
+            # progress between them (the agent may log only at episode ends).
+            piece = max(_PROGRESS_SLICE, spec.eval_every // 10)
+            while int(agent.env_steps) < target:
+                t0 = time.perf_counter()
+                before = int(agent.env_steps)
+                agent.learn(env, min(piece, target - before), log=log)
+                if int(agent.env_steps) <= before:
+                    raise RuntimeError(f"agent.learn({min(piece, target - before)}) did not advance "
+                                       f"env_steps ({before})")
+                dt = time.perf_counter() - t0
+                timings["learn_s"] += dt
+                progress["env_step"] = int(agent.env_steps)
+                progress["steps_per_s"] = (int(agent.env_steps) - before) / max(dt, 1e-9)
+                publish()
+            files.put_train(rows, after_step=step)
+            t0 = time.perf_counter()
+            _save_checkpoint(agent, files.checkpoint_path)
+            timings["save_s"] += time.perf_counter() - t0
+            step = int(agent.env_steps)
+            meta["env_steps"] = step
+            meta["steps_per_s"] = step / timings["learn_s"] if timings["learn_s"] > 0 else None
+            tick_total()
+            files.write_meta(meta)
+            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress)
+            tick_total()
+            files.write_meta(meta)
+            publish(force=True)
+        meta.update(status="done", ended_at=_now())
+        tick_total()
+        files.write_meta(meta)
+        progress["status"] = "done"
+        publish(force=True)
+        return {"run_id": spec.run_id, "status": DONE, "error": None, "env_steps": step}
+    except KeyboardInterrupt:
+        meta.update(status="partial", ended_at=_now())
+        tick_total()
+        files.write_meta(meta)
+        raise
+    except Exception as e:  # a failing run is recorded and the sweep goes on
+        tb = traceback.format_exc()
+        meta.update(status="failed", ended_at=_now(),
+                    error={"type": type(e).__name__, "message": f"{type(e).__name__}: {e}".splitlines()[0],
+                           "traceback": tb[-8000:]})
+        tick_total()
+        files.write_meta(meta)
+        progress["status"] = "failed"
+        publish(force=True)
+        return {"run_id": spec.run_id, "status": FAILED, "error": meta["error"]["message"],
+                "env_steps": meta.get("env_steps")}
+
+
+def _evaluate(agent: Any, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, meta: dict[str, Any],
+              timings: dict[str, float], progress: dict[str, Any]) -> None:
+    t0 = time.perf_counter()
+    returns = [float(r) for r in agent.evaluate(eval_env, spec.eval_episodes, seed=eval_seed(spec.seed, step))]
+    if len(returns) != spec.eval_episodes:
+        raise RuntimeError(f"agent.evaluate returned {len(returns)} returns, expected {spec.eval_episodes}")
+    bad = [r for r in returns if not math.isfinite(r)]
+    if bad:
+        raise NonFiniteLoss(f"non-finite eval return {bad[0]} at env_step {step}")
+    timings["eval_s"] += time.perf_counter() - t0
+    files.put_eval(step, returns, wall_time=time.time())
+    meta["last_eval"] = float(np.mean(returns))
+    progress["last_eval"] = meta["last_eval"]
+    progress["env_step"] = step
+
+
+def child_main(spec: RunSpec, root: str) -> int:
+    """Entry point of a worker process: exit code 0 done, 1 failed, 3 locked, 4 skipped (already done)."""
+    try:
+        res = execute_run(spec, root)
+    except KeyboardInterrupt:
+        return 130
+    code = {DONE: 0, FAILED: 1, LOCKED: 3, SKIPPED: 4}.get(res["status"], 1)
+    sys.stdout.flush()
+    return code

@@ -1,0 +1,187 @@
+"""Agent-step cost (plan + one update) of tdmpc and eq-tdmpc, as ratios to tdmpc, with parameter counts.
+
+    python -m benchmarks.speed.agent_step --env GMDP/PointMass2D-v0 --presets cpu,paper --groups D4,D8
+    python -m benchmarks.speed.agent_step --env GMDP/PointMass3D-1ball-v0 --groups O,I --backends escnn,fourier
+
+Everything runs in one process so that the ratios compare like with like. Each agent first collects
+random transitions (enough for a batch), then the planner runs at its full horizon (the horizon schedule
+is switched off) and the timings are medians over ``--steps`` calls after ``--warmup`` calls.
+A variant that cannot be built (e.g. eq-tdmpc not installed yet, or a backend missing) is reported as
+unavailable with the reason, and the other rows still run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+
+
+@dataclass
+class Row:
+    """One measured variant."""
+
+    preset: str
+    algo: str
+    group: str
+    backend: str
+    plan_ms: float = float("nan")
+    update_ms: float = float("nan")
+    params: int = 0
+    components: str = ""
+    error: str = ""
+
+    @property
+    def step_ms(self) -> float:
+        return self.plan_ms + self.update_ms
+
+
+_CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_DEFAULT_THREADS = 0  # torch's default thread count, read in main()
+_clock = time.perf_counter
+
+
+def _median_ms(fn: Any, steps: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(steps):
+        t = _clock()
+        fn()
+        times.append(_clock() - t)
+    return 1e3 * statistics.median(times)
+
+
+def measure(env_id: str, algo: str, preset: str, steps: int, warmup: int, threads: int,
+            overrides: dict[str, Any]) -> tuple[float, float, dict[str, int]]:
+    """(plan ms, update ms, parameter counts) of one agent."""
+    import torch
+
+    import agents
+    import gmdp_envs  # noqa: F401  (registers the envs)
+    from agents.config import resolve_config
+
+    cls = agents.agent_class(algo)
+    batch = resolve_config(cls.config_class, cls.PRESETS, preset, overrides).batch_size
+    # Seed the buffer with random actions only (no pretraining burst), and plan at the full horizon.
+    fill = max(batch // 4, 64)
+    settings = {"seed_steps": fill, "seed_updates": 1, "horizon_schedule_steps": 0, "std_schedule_steps": 0,
+                **({"num_threads": threads} if threads > 0 else {}), **overrides}
+    env = gym.make(env_id)
+    # torch's thread count is process-global: give every agent the default unless its config sets one.
+    if _DEFAULT_THREADS > 0:
+        torch.set_num_threads(_DEFAULT_THREADS)
+    agent = agents.make(algo, env, preset=preset, **settings)
+    agent.learn(env, fill * agent.config.action_repeat)
+    obs, _ = env.reset(seed=1)
+    prev = [None]
+
+    def plan_once() -> None:
+        _, prev[0] = agent._plan(obs, False, prev[0], agent._gen)
+
+    plan_ms = _median_ms(plan_once, steps, warmup)
+    update_ms = _median_ms(agent.update, steps, warmup)
+    env.close()
+    return plan_ms, update_ms, agent.param_counts()
+
+
+def run(env_id: str, presets: list[str], groups: list[str], backends: list[str], steps: int, warmup: int,
+        threads: int, extra: dict[str, str]) -> list[Row]:
+    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset."""
+    rows: list[Row] = []
+    variants = [("tdmpc", "-", "-", {})] + [
+        ("eq-tdmpc", g, b, {"group": g, "backend": b}) for g in groups for b in backends
+    ]
+    for preset in presets:
+        for algo, group, backend, ov in variants:
+            row = Row(preset, algo, group, backend)
+            try:
+                row.plan_ms, row.update_ms, counts = measure(env_id, algo, preset, steps, warmup, threads,
+                                                             {**extra, **ov})
+                row.params = counts["total"]
+                row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
+            except Exception as e:  # report and go on: one missing variant must not hide the others
+                row.error = f"{type(e).__name__}: {e}".splitlines()[0][:160]
+            rows.append(row)
+            print(_format_row(row, None), file=sys.stderr, flush=True)
+    return rows
+
+
+def _format_row(r: Row, base: Row | None) -> str:
+    if r.error:
+        return f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | unavailable: {r.error} |||||"
+    ratio = r.step_ms / base.step_ms if base is not None and not base.error else float("nan")
+    return (f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | {r.plan_ms:.1f} | {r.update_ms:.1f} | "
+            f"{r.step_ms:.1f} | {ratio:.2f}x | {r.params} |")
+
+
+def table(rows: list[Row]) -> str:
+    """Markdown table; the ratio is step time over tdmpc's step time at the same preset."""
+    out = ["| preset | algo | group | backend | plan ms | update ms | step ms | / tdmpc | params |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    base = {r.preset: r for r in rows if r.algo == "tdmpc"}
+    out += [_format_row(r, base.get(r.preset)) for r in rows]
+    return "\n".join(out)
+
+
+def _csv(s: str) -> list[str]:
+    return [x.strip() for x in s.split(",") if x.strip()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="GMDP/PointMass2D-v0")
+    p.add_argument("--presets", default="cpu,paper", help="comma-separated presets")
+    p.add_argument("--groups", default="", help="comma-separated groups for eq-tdmpc (none: tdmpc only)")
+    p.add_argument("--backends", default="escnn", help="comma-separated eq-tdmpc backends")
+    p.add_argument("--steps", type=int, default=20, help="timed calls per measurement")
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--threads", type=int, default=0, help="torch threads for every agent (0: the preset's choice)")
+    p.add_argument("--clock", choices=sorted(_CLOCKS), default="wall",
+                   help="wall: elapsed time; cpu: this process's CPU time (all threads summed; with "
+                        "--threads 1 it approximates an idle machine's single-core time on a busy one)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every agent")
+    args = p.parse_args(argv)
+    import agents
+    import gmdp_envs
+
+    if args.env not in gmdp_envs.ENV_IDS:
+        p.error(f"unknown env {args.env!r}; allowed: {', '.join(gmdp_envs.ENV_IDS)}")
+    presets = _csv(args.presets)
+    bad = [x for x in presets if x not in agents.PRESETS]
+    if bad:
+        p.error(f"unknown preset(s) {bad}; allowed: {', '.join(agents.PRESETS)}")
+    if args.steps < 1 or args.warmup < 0:
+        p.error("--steps must be >= 1 and --warmup >= 0")
+    extra = {}
+    for kv in args.set:
+        if "=" not in kv:
+            p.error(f"--set expects KEY=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        extra[k.strip()] = v
+    import torch
+
+    global _clock, _DEFAULT_THREADS
+    _clock = _CLOCKS[args.clock]
+    _DEFAULT_THREADS = torch.get_num_threads()
+    rows = run(args.env, presets, _csv(args.groups), _csv(args.backends), args.steps, args.warmup,
+               args.threads, extra)
+    threads = args.threads or "preset's"
+    print(f"env {args.env}; torch {torch.__version__}, {threads} torch threads; {args.clock} clock; "
+          f"medians of {args.steps} calls")
+    print(table(rows))
+    print("\nparameters per component:")
+    for r in rows:
+        if not r.error:
+            print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {r.components}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

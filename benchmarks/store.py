@@ -1,0 +1,423 @@
+"""Results store of ``gmdp-bench``: plain files, one folder per run, atomic writes, a lock per run.
+
+Layout of a sweep directory::
+
+    DIR/<run id>/run.json        resolved config, versions, git commit, host, status, timings, env spec
+    DIR/<run id>/eval.csv        env_step, episode, return, wall_time (one row per evaluation episode)
+    DIR/<run id>/train.csv       the agent's log dicts (one row per dict)
+    DIR/<run id>/checkpoint.pt   ``agent.save`` of the last finished chunk (for resume)
+    DIR/<run id>/progress.json   live progress for the sweep's progress bars
+    DIR/<run id>/.lock           ``flock`` target: held by the process training the run
+
+Every file is replaced as a whole (written to a temporary file in the same folder, fsynced, then
+``os.replace``d), so a reader or a SIGKILL never sees half a file. CSVs are small (one row per eval
+episode / log dict), so rewriting them is cheap and keeps writes idempotent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import hashlib
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+import pandas as pd
+
+RUN_JSON = "run.json"
+EVAL_CSV = "eval.csv"
+TRAIN_CSV = "train.csv"
+CHECKPOINT = "checkpoint.pt"
+PROGRESS_JSON = "progress.json"
+LOCK_FILE = ".lock"
+
+EVAL_COLUMNS = ("env_step", "episode", "return", "wall_time")
+# Statuses a run.json can hold. "running" is only trusted while the run's lock is held.
+STATUSES = ("pending", "running", "partial", "done", "failed")
+
+
+# --------------------------------------------------------------------------- atomic writes
+def _fsync_dir(path: Path) -> None:
+    """Make a rename durable (best effort: some file systems refuse to open directories)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Atomically write a UTF-8 text file."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _json_default(obj: Any) -> Any:
+    """JSON fallback for numpy scalars/arrays, paths, tuples and other odd config values."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    return str(obj)
+
+
+def _finite_or_none(obj: Any) -> Any:
+    """Replace non-finite floats by None so that run.json stays strict JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    return obj
+
+
+def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> None:
+    """Atomically write ``obj`` as indented, strict JSON (NaN/inf become null)."""
+    text = json.dumps(_finite_or_none(json.loads(json.dumps(obj, default=_json_default))),
+                      indent=2, sort_keys=False, allow_nan=False)
+    atomic_write_text(path, text + "\n")
+
+
+def atomic_write_csv(path: str | os.PathLike[str], df: pd.DataFrame) -> None:
+    """Atomically write a DataFrame as CSV (no index)."""
+    atomic_write_text(path, df.to_csv(index=False))
+
+
+def read_json(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """Read a JSON file; None if it does not exist."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        return None
+
+
+def read_csv(path: str | os.PathLike[str], columns: Sequence[str] = ()) -> pd.DataFrame:
+    """Read a CSV; an empty frame with ``columns`` if the file does not exist or is empty."""
+    try:
+        return pd.read_csv(path)
+    except (FileNotFoundError, pd.errors.EmptyDataError):
+        return pd.DataFrame(columns=list(columns))
+
+
+# --------------------------------------------------------------------------- locks
+class RunLocked(RuntimeError):
+    """Raised when another process holds a run's lock."""
+
+
+class RunLock:
+    """An exclusive, non-blocking ``flock`` on ``<run dir>/.lock``.
+
+    The kernel drops the lock when its holder dies (also on SIGKILL), so a stale lock file never blocks a
+    resume; a second sweep on the same DIR sees the lock held and leaves that run alone.
+    """
+
+    def __init__(self, run_dir: str | os.PathLike[str]) -> None:
+        self.path = Path(run_dir) / LOCK_FILE
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        """Take the lock or raise :class:`RunLocked` at once (never waits)."""
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise RunLocked(f"run {self.path.parent.name} is locked by another process") from None
+            raise
+        # The pid is informative only (status shows it); the flock is what counts.
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        """Drop the lock (idempotent)."""
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "RunLock":
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def is_locked(run_dir: str | os.PathLike[str]) -> bool:
+    """Whether some live process holds the run's lock (read-only probe: creates nothing)."""
+    path = Path(run_dir) / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- naming
+def overrides_hash(overrides: Mapping[str, Any]) -> str:
+    """Short stable hash of the overrides (order-independent, type-sensitive: 1 and 1.0 differ)."""
+    blob = json.dumps({k: overrides[k] for k in sorted(overrides)}, default=_json_default, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:8]
+
+
+def _slug(text: str) -> str:
+    """File-name safe version of an id: '/' and ':' become '_'."""
+    return "".join(c if c.isalnum() or c in "-._" else "_" for c in text)
+
+
+def run_id(algo_label: str, env_id: str, seed: int, preset: str, overrides: Mapping[str, Any]) -> str:
+    """Folder name of a run: ``<algo[-group]>__<env>__s<seed>__<preset>__<overrides hash>``."""
+    return f"{_slug(algo_label)}__{_slug(env_id)}__s{seed}__{_slug(preset)}__{overrides_hash(overrides)}"
+
+
+# --------------------------------------------------------------------------- one run's files
+@dataclass(frozen=True)
+class RunFiles:
+    """Paths and idempotent read/write helpers of one run folder."""
+
+    dir: Path
+
+    @property
+    def meta_path(self) -> Path:
+        return self.dir / RUN_JSON
+
+    @property
+    def eval_path(self) -> Path:
+        return self.dir / EVAL_CSV
+
+    @property
+    def train_path(self) -> Path:
+        return self.dir / TRAIN_CSV
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.dir / CHECKPOINT
+
+    @property
+    def progress_path(self) -> Path:
+        return self.dir / PROGRESS_JSON
+
+    def read_meta(self) -> dict[str, Any] | None:
+        """run.json as a dict, or None if the run was never started."""
+        return read_json(self.meta_path)
+
+    def write_meta(self, meta: Mapping[str, Any]) -> None:
+        """Replace run.json."""
+        atomic_write_json(self.meta_path, dict(meta))
+
+    def read_eval(self) -> pd.DataFrame:
+        """eval.csv (empty frame with the eval columns if absent)."""
+        return read_csv(self.eval_path, EVAL_COLUMNS)
+
+    def put_eval(self, env_step: int, returns: Sequence[float], wall_time: float) -> None:
+        """Record the eval episodes of ``env_step``, replacing any earlier rows of that step.
+
+        Idempotent by env_step: a crash after the checkpoint but before (or during) this write reruns the
+        evaluation on resume and lands in exactly the same rows, never a duplicate or a gap.
+        """
+        old = self.read_eval()
+        old = old[old["env_step"] != env_step] if len(old) else old
+        new = pd.DataFrame({"env_step": [int(env_step)] * len(returns),
+                            "episode": list(range(len(returns))),
+                            "return": [float(r) for r in returns],
+                            "wall_time": [float(wall_time)] * len(returns)})
+        df = pd.concat([old, new], ignore_index=True) if len(old) else new
+        atomic_write_csv(self.eval_path, df.sort_values(["env_step", "episode"], kind="stable"))
+
+    def eval_steps(self) -> list[int]:
+        """Env steps at which evaluations are recorded."""
+        df = self.read_eval()
+        return sorted({int(s) for s in df["env_step"]}) if len(df) else []
+
+    def read_train(self) -> pd.DataFrame:
+        """train.csv (empty frame if absent)."""
+        return read_csv(self.train_path, ("env_step",))
+
+    def put_train(self, rows: Sequence[Mapping[str, Any]], after_step: int) -> None:
+        """Append ``rows`` to train.csv, first dropping rows logged after ``after_step``.
+
+        ``after_step`` is the env step of the checkpoint the chunk started from: rows past it can only come
+        from a chunk that died before its checkpoint and is being redone, so dropping them avoids duplicates.
+        """
+        old = self.read_train()
+        if len(old) and "env_step" in old:
+            old = old[pd.to_numeric(old["env_step"], errors="coerce") <= after_step]
+        new = pd.DataFrame([dict(r) for r in rows])
+        if not len(new) and not self.train_path.exists():
+            return
+        df = pd.concat([old, new], ignore_index=True) if len(old) else new
+        atomic_write_csv(self.train_path, df)
+
+    def write_progress(self, progress: Mapping[str, Any]) -> None:
+        """Replace progress.json (polled by the sweep's progress bars)."""
+        atomic_write_json(self.progress_path, dict(progress))
+
+    def read_progress(self) -> dict[str, Any] | None:
+        """progress.json or None; a concurrent replace can never yield a partial file."""
+        try:
+            return read_json(self.progress_path)
+        except (json.JSONDecodeError, OSError):
+            return None
+
+
+def iter_run_dirs(root: str | os.PathLike[str]) -> Iterator[Path]:
+    """Run folders (those holding a run.json) directly under ``root``, sorted by name."""
+    root = Path(root)
+    if not root.is_dir():
+        return
+    for p in sorted(root.iterdir()):
+        if p.is_dir() and (p / RUN_JSON).is_file():
+            yield p
+
+
+def run_state(meta: Mapping[str, Any], run_dir: str | os.PathLike[str]) -> str:
+    """Effective state of a run: a "running" run.json whose lock is free was interrupted -> "partial"."""
+    status = str(meta.get("status", "pending"))
+    if status == "running" and not is_locked(run_dir):
+        return "partial"
+    if status == "pending" and int(meta.get("env_steps", 0) or 0) > 0:
+        return "partial"
+    return status
+
+
+# --------------------------------------------------------------------------- loading
+META_COLUMNS = ("run_id", "algo", "group", "label", "env", "seed", "preset", "overrides", "status")
+
+
+def algo_label(algo: str, group: str | None, overrides: Mapping[str, Any]) -> str:
+    """Display name of an algorithm variant: ``eq-tdmpc-O``, plus ``[k=v,...]`` for extra overrides."""
+    base = f"{algo}-{group}" if group else algo
+    if overrides:
+        base += "[" + ",".join(f"{k}={overrides[k]}" for k in sorted(overrides)) + "]"
+    return base
+
+
+def _assign_labels(rows: list[dict[str, Any]], overrides: list[Mapping[str, Any]]) -> None:
+    """Label each run by ``algo[-group]``, adding only what tells variants in this store apart.
+
+    Overrides shared by every run of an ``algo[-group]`` (a logging interval, a common learning rate)
+    stay out of the label; keys whose values differ between its runs go in (``eq-tdmpc-O[eq_pi=False]``),
+    and so does ``@preset`` when one store mixes presets of the same algorithm.
+    """
+    groups: dict[str, list[int]] = {}
+    for i, r in enumerate(rows):
+        base = f"{r['algo']}-{r['group']}" if r["group"] else str(r["algo"])
+        groups.setdefault(base, []).append(i)
+    for base, idx in groups.items():
+        keys = sorted(set().union(*(overrides[i].keys() for i in idx)))
+        varying = [k for k in keys
+                   if len({json.dumps(overrides[i].get(k), default=_json_default) for i in idx}) > 1]
+        presets = {rows[i]["preset"] for i in idx}
+        for i in idx:
+            label = base
+            if varying:
+                label += "[" + ",".join(f"{k}={overrides[i].get(k, 'default')}" for k in varying) + "]"
+            if len(presets) > 1:
+                label += f"@{rows[i]['preset']}"
+            rows[i]["label"] = label
+
+
+def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
+    """One row per run folder under ``root``: identity, state, steps, timings, parameter count.
+
+    ``label`` names the algorithm variant for tables and plots (see :func:`_assign_labels`).
+    """
+    rows = []
+    all_overrides: list[Mapping[str, Any]] = []
+    for d in iter_run_dirs(root):
+        meta = RunFiles(d).read_meta() or {}
+        ov = meta.get("overrides") or {}
+        timings = meta.get("timings") or {}
+        params = meta.get("param_counts") or {}
+        rows.append({
+            "run_id": d.name,
+            "algo": meta.get("algo"),
+            "group": meta.get("group"),
+            "label": None,
+            "env": meta.get("env"),
+            "seed": meta.get("seed"),
+            "preset": meta.get("preset"),
+            "overrides": json.dumps(ov, sort_keys=True, default=_json_default),
+            "status": run_state(meta, d),
+            "env_steps": int(meta.get("env_steps", 0) or 0),
+            "target_steps": meta.get("steps"),
+            "wall_s": timings.get("total_s"),
+            "learn_s": timings.get("learn_s"),
+            "eval_s": timings.get("eval_s"),
+            "steps_per_s": meta.get("steps_per_s"),
+            "params": params.get("total", sum(v for v in params.values() if isinstance(v, (int, float)))
+                                 if params else None),
+            "error": (meta.get("error") or {}).get("message") if meta.get("error") else None,
+            "path": str(d),
+        })
+        all_overrides.append(ov)
+    _assign_labels(rows, all_overrides)
+    cols = list(META_COLUMNS) + ["env_steps", "target_steps", "wall_s", "learn_s", "eval_s",
+                                 "steps_per_s", "params", "error", "path"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def load(root: str | os.PathLike[str]) -> pd.DataFrame:
+    """All eval episodes under ``root`` as one long-format DataFrame.
+
+    Columns: run_id, algo, group, label, env, seed, preset, overrides, status, env_step, episode,
+    return, score (= return / 1000, the suite's maximum return), wall_time. One row per eval episode.
+    Runs without evaluations contribute no rows (see :func:`load_runs` for every run).
+    """
+    runs = load_runs(root)
+    frames = []
+    for r in runs.itertuples(index=False):
+        ev = RunFiles(Path(r.path)).read_eval()
+        if not len(ev):
+            continue
+        ev = ev.copy()
+        for c in META_COLUMNS:
+            ev[c] = getattr(r, c)
+        frames.append(ev)
+    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "wall_time"]
+    if not frames:
+        return pd.DataFrame(columns=cols)
+    df = pd.concat(frames, ignore_index=True)
+    df["env_step"] = df["env_step"].astype("int64")
+    df["episode"] = df["episode"].astype("int64")
+    df["return"] = df["return"].astype("float64")
+    df["seed"] = df["seed"].astype("int64")
+    df["score"] = df["return"] / 1000.0
+    return df[cols].sort_values(["env", "label", "seed", "env_step", "episode"], kind="stable",
+                                ignore_index=True)

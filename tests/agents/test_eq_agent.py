@@ -1,0 +1,281 @@
+"""Equivariant TD-MPC as a whole: planner and policy-prior equivariance for every group element, parameter
+counts matched per component at presets paper and cpu, losses going down, EMA reaching escnn targets,
+save/load/continue, group validation, ablations."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import agents
+import gmdp_envs  # noqa: F401  (registers the envs)
+
+pytest.importorskip("escnn")
+
+from agents.equivariant.agent import EqTDMPC  # noqa: E402
+from agents.equivariant.escnn_mlp import EscnnMLP  # noqa: E402
+from agents.tdmpc.action_space import FieldGeometry  # noqa: E402
+from agents.tdmpc.planner import PlanNoise, num_pi_trajs, plan  # noqa: E402
+
+ENV_2D, ENV_3D = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0"
+CASES = [(ENV_2D, "D4"), (ENV_2D, "D8"), (ENV_3D, "O"), (ENV_3D, "I")]
+IDS = [f"{g}" for _, g in CASES]
+# Tiny networks and planner: the properties tested do not depend on size.
+TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=3,
+            mixture_coef=0.25, batch_size=16, seed_steps=10, seed_updates=2, std_schedule_steps=50,
+            horizon_schedule_steps=50, max_buffer_size=10_000)
+
+
+def _make(env, group, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # D8 on the D4-exact point mass warns (tested separately)
+        return agents.make("eq-tdmpc", env, preset="smoke", seed=0, group=group, **{**TINY, **kw})
+
+
+def _perturb(agent, scale: float = 0.3) -> None:
+    # Reward and Q start at exactly 0 (zero-init): all candidates would tie. Random parameters break ties.
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in agent.model.parameters():
+            p.add_(scale * torch.randn(p.shape, generator=gen))
+    agent.model.eval()
+
+
+def _plan(agent, obs, noise, prev_mean=None, eval_mode=True):
+    c = agent.config
+    return plan(agent.model, obs, noise, horizon=c.horizon, std_floor=0.1, iterations=c.iterations,
+                num_samples=c.num_samples, num_elites=c.num_elites, num_pi=num_pi_trajs(c.mixture_coef, c.num_samples),
+                temperature=c.temperature, momentum=c.momentum, min_std=c.min_std, max_std=c.max_std,
+                discount=c.discount, noise_clip=c.noise_clip, prev_mean=prev_mean, eval_mode=eval_mode,
+                act_transforms=agent._act_transforms())
+
+
+def _noise(agent, seed):
+    c = agent.config
+    t = agent._act_transforms()
+    return PlanNoise.draw(c.iterations, c.horizon, c.num_samples, num_pi_trajs(c.mixture_coef, c.num_samples),
+                          agent.act_dim, torch.Generator().manual_seed(seed))
+
+
+@pytest.fixture(scope="module", params=CASES, ids=IDS)
+def tiny_agent(request):
+    env_id, group = request.param
+    env = gym.make(env_id)
+    agent = _make(env, group)
+    _perturb(agent)
+    obs, _ = env.reset(seed=3)
+    yield agent, torch.as_tensor(obs, dtype=torch.float32) * 3.0
+    env.close()
+
+
+def test_planner_equivariant_every_element(tiny_agent):
+    """plan(rho_S(g) s, rho_A(g) noise) == rho_A(g) plan(s, noise), eval mode and with exploration noise."""
+    agent, obs = tiny_agent
+    rho_obs, rho_act, _ = agent.group_matrices()
+    prev = torch.randn(agent.config.horizon, agent.act_dim) * 0.3
+    for seed, eval_mode, prev_mean in [(0, True, None), (1, False, prev)]:
+        noise = _noise(agent, seed)
+        ref = _plan(agent, obs, noise, prev_mean, eval_mode)
+        assert ref.action.abs().max() > 1e-2
+        worst = 0.0
+        for S, A in zip(rho_obs, rho_act):
+            S, A = torch.as_tensor(S, dtype=torch.float32), torch.as_tensor(A, dtype=torch.float32)
+            out = _plan(agent, obs @ S.T, noise.map_actions(A), None if prev_mean is None else prev_mean @ A.T,
+                        eval_mode)
+            worst = max(worst, (out.action - A @ ref.action).abs().max().item(),
+                        (out.mean - ref.mean @ A.T).abs().max().item(),
+                        (out.std - ref.std).abs().max().item())  # isotropic std: invariant
+        print(f"{agent.config.group}: planner worst equivariance error {worst:.2e} over {len(rho_act)} elements")
+        assert worst < 1e-4
+
+
+def test_planner_check_has_teeth(tiny_agent):
+    """Transforming the state but not the noise changes the plan: the test above is not vacuous."""
+    agent, obs = tiny_agent
+    rho_obs, rho_act, _ = agent.group_matrices()
+    noise = _noise(agent, 0)
+    ref = _plan(agent, obs, noise)
+    S, A = (torch.as_tensor(m[1], dtype=torch.float32) for m in (rho_obs, rho_act))
+    out = _plan(agent, obs @ S.T, noise)
+    assert (out.action - A @ ref.action).abs().max() > 1e-3
+
+
+def test_policy_prior_equivariant_every_element(tiny_agent):
+    agent, obs = tiny_agent
+    rho_obs, rho_act, rho_lat = agent.group_matrices()
+    model = agent.model
+    obs_b = torch.stack([obs, -0.5 * obs, obs.flip(0)])
+    noise = torch.randn(3, agent.act_dim, generator=torch.Generator().manual_seed(5))
+    ref_mu, ref_sample = model.pi(model.h(obs_b)), model.pi(model.h(obs_b), 0.5, noise, 0.3)
+    worst = 0.0
+    for S, A, L in zip(rho_obs, rho_act, rho_lat):
+        S, A, L = (torch.as_tensor(m, dtype=torch.float32) for m in (S, A, L))
+        z = model.h(obs_b @ S.T)
+        worst = max(worst, (z - model.h(obs_b) @ L.T).abs().max().item(),
+                    (model.pi(z) - ref_mu @ A.T).abs().max().item(),
+                    (model.pi(z, 0.5, noise @ A.T, 0.3) - ref_sample @ A.T).abs().max().item())
+    assert worst < 1e-4
+
+
+@pytest.mark.parametrize("preset", ["paper", "cpu"])
+@pytest.mark.parametrize("env_id,group", CASES, ids=IDS)
+def test_param_counts_within_10_percent(env_id, group, preset):
+    """Counting needs no networks: check the plan of the agent at both presets (construction is tested below)."""
+    env = gym.make(env_id)
+    cfg = agents.config_fields("eq-tdmpc")
+    assert "group" in cfg and "g_augment" in cfg
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        comp_plan = EqTDMPC.plan_param_counts(env, preset, group=group)
+    for key, p in comp_plan.items():
+        rel = (p["eq_tdmpc"] - p["tdmpc"]) / p["tdmpc"]
+        print(f"{preset} {group} {key}: tdmpc {p['tdmpc']} eq {p['eq_tdmpc']} ({rel:+.1%}) {p['hidden_fields']}")
+        assert p["equivariant"] and abs(rel) < 0.10
+
+
+def test_built_counts_match_plan_and_are_printed(capsys):
+    env = gym.make(ENV_2D)
+    agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4")
+    out = capsys.readouterr().out
+    counts = agent.param_counts()
+    for key, p in agent.eq_plan.items():
+        assert counts[key] == p["eq_tdmpc"]
+        assert abs(counts[key] - p["tdmpc"]) / p["tdmpc"] < 0.10
+        assert f"tdmpc {p['tdmpc']:>9,d}" in out
+    assert isinstance(agent.geometry, FieldGeometry) and not agent.geometry.radial  # D4 permutes the box
+    assert agent.config.group == "D4"
+
+
+def test_losses_go_down_on_fixed_buffer():
+    env = gym.make(ENV_2D)
+    agent = _make(env, "D4")
+    # A fixed buffer of short episodes started near the target (random starts almost never earn reward).
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        obs, _ = env.reset(options={"state": np.r_[rng.uniform(-0.03, 0.03, 2), 0.0, 0.0].astype(np.float32)})
+        for t in range(30):
+            a = rng.uniform(-1, 1, 2).astype(np.float32)
+            reward = 0.0
+            for _ in range(agent.config.action_repeat):
+                next_obs, r, *_ = env.step(a)
+                reward += float(r)
+            agent.buffer.add(obs, a, reward, next_obs, False, t == 0)
+            obs = next_obs
+    assert agent.n_updates == 0 and agent.buffer.can_sample()
+    assert float(agent.buffer._reward[: agent.buffer.size].std()) > 0.1
+    losses = [agent.update() for _ in range(200)]
+    summary = {}
+    for k in ("consistency_loss", "reward_loss", "value_loss", "total_loss"):
+        first = np.mean([m[k] for m in losses[:20]])
+        last = np.mean([m[k] for m in losses[-20:]])
+        print(f"{k}: first 20 {first:.4g}, last 20 {last:.4g}")
+        summary[k] = (first, last)
+    # Reward and value errors (the task-driven losses) and the total fall clearly; the latent consistency
+    # loss starts near 0 (encoder and dynamics start close) and may rise a little as the latent adapts.
+    for k in ("reward_loss", "value_loss", "total_loss"):
+        assert summary[k][1] < 0.6 * summary[k][0], k
+    assert summary["consistency_loss"][1] < 0.1
+
+
+def test_ema_changes_escnn_targets_in_eval_mode():
+    env = gym.make(ENV_3D)
+    agent = _make(env, "O", update_freq=1, tau=0.5)
+    agent.learn(env, 200)
+    target = agent.model_target
+    assert not target.training
+    z = torch.randn(4, agent.eq_spaces.latent_dim)
+    a = torch.randn(4, agent.act_dim)
+    before = target.components["dynamics"](z, a).clone()
+    n = agent.n_updates
+    agent.update()
+    assert agent.n_updates == n + 1
+    after = target.components["dynamics"](z, a)
+    assert (after - before).abs().max() > 1e-4
+    # And the eval-mode output is that of the current parameters (no stale escnn cache).
+    fresh = target.components["dynamics"]
+    fresh.train()
+    assert torch.allclose(fresh(z, a), after, atol=1e-6)
+    fresh.eval()
+    assert any(isinstance(m, EscnnMLP) for m in target.modules())
+
+
+def test_save_load_continue_identical(tmp_path):
+    env = gym.make(ENV_2D)
+    agent = _make(env, "D4", log_every=1)
+    agent.learn(env, 80)  # 20 agent steps: seeding ends at 10, then plans and updates
+    assert agent.n_updates > 0
+    agent.save(tmp_path / "ckpt.pt")
+    obs = np.asarray(env.unwrapped.np_random.uniform(-0.2, 0.2, size=4), dtype=np.float32)
+
+    logs_a: list[dict] = []
+    agent.learn(env, 40, log=logs_a.append)
+    act_a = agent.act(obs, eval_mode=True, first_step=True)
+
+    env_b = gym.make(ENV_2D)
+    loaded = agents.load(tmp_path / "ckpt.pt", env_b)
+    assert isinstance(loaded, EqTDMPC) and loaded.config.group == "D4"
+    logs_b: list[dict] = []
+    loaded.learn(env_b, 40, log=logs_b.append)
+    act_b = loaded.act(obs, eval_mode=True, first_step=True)
+    keys = ["total_loss", "consistency_loss", "reward_loss", "value_loss", "pi_loss"]
+    assert len(logs_a) == len(logs_b) > 0
+    for ra, rb in zip(logs_a, logs_b):
+        assert {k: ra.get(k) for k in keys} == {k: rb.get(k) for k in keys}
+    np.testing.assert_array_equal(act_a, act_b)
+    for (ka, va), (kb, vb) in zip(agent.model.state_dict().items(), loaded.model.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb)
+
+
+@pytest.mark.parametrize("group", ["C4", "D4"])  # abelian and non-abelian
+def test_g_augment_planner_equivariant(group):
+    """g_augment evaluates every candidate (and its terminal policy noise) under each of the |G| transforms."""
+    env = gym.make(ENV_2D)
+    agent = _make(env, group, g_augment=True)
+    _perturb(agent)
+    T = agent._act_transforms()
+    order = {"C4": 4, "D4": 8}[group]
+    assert T.shape == (order, 2, 2) and torch.equal(T[0], torch.eye(2))
+    obs = torch.tensor([0.1, -0.2, 0.3, 0.05])
+    rho_obs, rho_act, _ = agent.group_matrices()
+    noise = _noise(agent, 2)
+    ref = _plan(agent, obs, noise)
+    for S, A in zip(rho_obs, rho_act):
+        S, A = torch.as_tensor(S, dtype=torch.float32), torch.as_tensor(A, dtype=torch.float32)
+        out = _plan(agent, obs @ S.T, noise.map_actions(A))
+        assert (out.action - A @ ref.action).abs().max() < 1e-4
+
+
+def test_group_validation_and_geometry():
+    env2, env3 = gym.make(ENV_2D), gym.make(ENV_3D)
+    with pytest.raises(ValueError, match=r"unknown group 'X7'.*available: .*D4"):
+        _make(env2, "X7")
+    with pytest.raises(ValueError, match=r"unknown group 'D4'.*available: .*Ih"):
+        _make(env3, "D4")
+    with pytest.raises(ValueError, match="unknown backend 'cuda'; allowed: escnn, fourier"):
+        _make(env2, "D4", backend="cuda")
+    with pytest.warns(UserWarning, match="approximately"):
+        a8 = agents.make("eq-tdmpc", env2, preset="smoke", group="D8", **TINY)
+    assert a8.geometry.radial  # 45-degree rotations are not signed permutations: radial squash/clamp
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # exact groups do not warn
+        a_i = agents.make("eq-tdmpc", env3, preset="smoke", group="I", **TINY)
+        a_auto = agents.make("eq-tdmpc", env2, preset="smoke", **TINY)
+    assert a_i.geometry.radial and a_auto.config.group == "D4"
+
+
+def test_ablation_plain_components():
+    env = gym.make(ENV_3D)
+    agent = _make(env, "O", eq_encoder=False, eq_q=False)
+    comps = agent.model.components
+    assert not any(isinstance(m, EscnnMLP) for m in comps["encoder"].modules())
+    assert not any(isinstance(m, EscnnMLP) for m in comps["q1"].modules())
+    assert any(isinstance(m, EscnnMLP) for m in comps["dynamics"].modules())
+    lat = agent.eq_spaces.latent_dim
+    assert comps["encoder"](torch.zeros(2, agent.obs_dim)).shape == (2, lat)
+    assert comps["q2"](torch.zeros(2, lat), torch.zeros(2, agent.act_dim)).shape == (2, 1)
+    plain = _make(env, "O", eq_encoder=False, eq_dynamics=False, eq_reward=False, eq_q=False, eq_pi=False)
+    assert plain.model.components["encoder"](torch.zeros(1, plain.obs_dim)).shape == (1, TINY["latent_dim"])

@@ -1,0 +1,128 @@
+"""gmdp-bench argument handling: --help, list, and bad input (one stderr line, exit 2, nothing written)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from benchmarks import spec
+from benchmarks.cli import main
+
+ENV3D = "GMDP/PointMass3D-1ball-v0"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _run_args(out: Path, *extra: str, algos: str = "tdmpc", envs: str = ENV3D) -> list[str]:
+    return ["run", "--algos", algos, "--envs", envs, "--preset", "smoke", "--out", str(out), *extra]
+
+
+BAD_INPUTS = [
+    ({"algos": "nope"}, (), "unknown algorithm 'nope'"),
+    ({"envs": "GMDP/NoSuchEnv-v0"}, (), "unknown env 'GMDP/NoSuchEnv-v0'"),
+    ({"algos": "tdmpc:O"}, (), "takes no symmetry group"),
+    ({"algos": "eq-tdmpc:D4"}, (), "unknown group 'D4'"),  # a 2D group on a 3D task
+    ({}, ("--preset", "fast"), "unknown preset 'fast'"),
+    ({}, ("--set", "no_such_key=1"), "unknown --set key 'no_such_key'"),
+    ({}, ("--set", "lr=abc"), "lr"),
+    ({}, ("--set", "batch_size=-3"), "batch_size"),
+    ({}, ("--set", "seed=3"), "--seeds"),
+    ({}, ("--set", "nokeyvalue"), "key=value"),
+    ({}, ("--seeds", "0"), "positive integer"),
+    ({}, ("--seeds", "2", "--seed-list", "0,1"), "not allowed with"),
+    ({}, ("--seed-list", "0,x"), "--seed-list"),
+    ({}, ("--steps", "ten"), "positive integer"),
+    ({}, ("--launcher", "slurm"), "invalid choice"),
+    ({}, ("--address", "127.0.0.1:1"), "--address only applies"),
+]
+
+
+def _exit_code(args: list[str]) -> int:
+    """main()'s exit code, whether it returns it or argparse raises SystemExit."""
+    try:
+        return main(args)
+    except SystemExit as e:
+        return int(e.code)
+
+
+@pytest.mark.parametrize("kw,extra,needle", BAD_INPUTS, ids=[b[2][:24] for b in BAD_INPUTS])
+def test_bad_run_input_exits_2_and_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                  kw: dict, extra: tuple, needle: str) -> None:
+    out = tmp_path / "sweep"
+    assert _exit_code(_run_args(out, *extra, **kw)) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err, err
+    assert len(err.splitlines()) == 1, err  # one clear line, no usage dump or traceback
+    assert not out.exists()
+
+
+def test_argparse_errors_exit_2(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    assert _exit_code(_run_args(tmp_path / "x", "--seeds", "-1")) == 2
+    assert _exit_code(["frobnicate"]) == 2
+    assert _exit_code([]) == 2
+
+
+def test_unwritable_out_dir(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a dir")
+    assert main(_run_args(blocker / "sub")) == 2
+    assert "cannot be created" in capsys.readouterr().err
+    assert main(_run_args(blocker)) == 2
+    assert "not a directory" in capsys.readouterr().err
+    if os.geteuid() != 0:  # root may write anywhere: the permission case only means something for users
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            assert main(_run_args(ro / "sweep")) == 2
+            assert "not writable" in capsys.readouterr().err
+        finally:
+            ro.chmod(0o700)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"] + (["ro"] if os.geteuid() != 0 else [])
+
+
+def test_set_rule_applies_to_algos_that_have_the_key() -> None:
+    # log_every is a TD-MPC field; a SAC-only or TD-MPC-only key reaches only the algos having it
+    runs = spec.build_sweep("tdmpc", ENV3D, 2, None, "smoke", 800, 400, 1, ["lr=3e-4", "log_every=5"])
+    assert len(runs) == 2 and [r.seed for r in runs] == [0, 1]
+    assert runs[0].overrides == {"lr": 3e-4, "log_every": 5}
+    assert isinstance(runs[0].overrides["log_every"], int)  # typed by the agent's config
+    assert runs[0].run_id != spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 800, 400, 1, [])[0].run_id
+
+
+def test_defaults_and_seed_list() -> None:
+    runs = spec.build_sweep("tdmpc", ENV3D, None, "3,7", "smoke")
+    assert [r.seed for r in runs] == [3, 7]
+    assert runs[0].steps == spec.DEFAULT_STEPS["smoke"] and runs[0].eval_every == runs[0].steps // 10
+
+
+def test_eq_group_parsed_into_label() -> None:
+    runs = spec.build_sweep("eq-tdmpc:O,tdmpc", ENV3D, 1, None, "smoke", 800, 400, 1)
+    assert [(r.algo, r.group, r.label) for r in runs] == [("eq-tdmpc", "O", "eq-tdmpc-O"),
+                                                         ("tdmpc", None, "tdmpc")]
+    assert runs[0].agent_overrides() == {"group": "O"}
+    assert runs[0].run_id.startswith("eq-tdmpc-O__")
+
+
+def test_help_and_list_via_console_script() -> None:
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    exe = [sys.executable, "-m", "benchmarks.cli"]
+    for cmd in (["--help"], ["run", "--help"], ["status", "--help"], ["plot", "--help"], ["report", "--help"]):
+        r = subprocess.run(exe + cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
+        assert r.returncode == 0 and "usage: gmdp-bench" in r.stdout, (cmd, r.stderr)
+    r = subprocess.run(exe + ["run", "--help"], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert "--set rule" in r.stdout and "--launcher" in r.stdout
+    r = subprocess.run(exe + ["list"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for needle in (ENV3D, "GMDP/PointMass2D-v0", "O(3)", "Ih", "D4", "tdmpc", "eq-tdmpc", "smoke", "paper"):
+        assert needle in r.stdout
+
+
+def test_status_plot_report_on_missing_dir(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    for cmd in ("status", "plot", "report"):
+        assert main([cmd, str(tmp_path / "none")]) == 2
+        assert "no results directory" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()

@@ -1,0 +1,114 @@
+"""rliable statistics behind the plots and the report: shapes, reproducibility, sanity of the CIs.
+
+The inputs are small score tables drawn here from a seeded RNG (test inputs, not results), in the
+long format that ``benchmarks.load`` returns.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from benchmarks import plots, report
+from benchmarks.store import RunFiles
+
+ENVS = ("GMDP/A-v0", "GMDP/B-v0")
+STEPS = (1000, 2000, 3000)
+
+
+def _frame(n_seeds: int = 5, rng_seed: int = 0) -> pd.DataFrame:
+    rng = np.random.default_rng(rng_seed)
+    rows = []
+    for algo, label, skill in (("tdmpc", "tdmpc", 0.4), ("eq-tdmpc", "eq-tdmpc-O", 0.7)):
+        for env in ENVS:
+            for seed in range(n_seeds):
+                for k, step in enumerate(STEPS):
+                    for ep in range(2):
+                        ret = 1000 * np.clip(skill * (k + 1) / len(STEPS) + rng.normal(0, 0.1), 0, 1)
+                        rows.append({"algo": algo, "label": label, "env": env, "seed": seed, "env_step": step,
+                                     "episode": ep, "return": ret, "score": ret / 1000})
+    return pd.DataFrame(rows)
+
+
+def test_final_score_matrices_shape_and_values() -> None:
+    df = _frame()
+    mats, envs = plots.final_score_matrices(df)
+    assert envs == sorted(ENVS) and set(mats) == {"tdmpc", "eq-tdmpc-O"}
+    assert mats["tdmpc"].shape == (5, 2)
+    last = df[(df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 3) & (df.env_step == 3000)]
+    assert mats["tdmpc"][3, 0] == pytest.approx(last["score"].mean())
+
+
+def test_aggregate_cis_shapes_reproducible_and_sane() -> None:
+    df = _frame()
+    p1, i1 = plots.aggregate_estimates(df, reps=300, seed=7)
+    p2, i2 = plots.aggregate_estimates(df, reps=300, seed=7)
+    _, i3 = plots.aggregate_estimates(df, reps=300, seed=8)
+    for lb in ("tdmpc", "eq-tdmpc-O"):
+        assert p1[lb].shape == (4,) and i1[lb].shape == (2, 4)
+        np.testing.assert_array_equal(i1[lb], i2[lb])  # same seed, same CIs
+        assert np.all(i1[lb][0] <= p1[lb] + 1e-12) and np.all(p1[lb] <= i1[lb][1] + 1e-12)
+    assert not np.array_equal(i1["tdmpc"], i3["tdmpc"])  # the seed matters
+    assert p1["eq-tdmpc-O"][0] > p1["tdmpc"][0]  # IQM ranks the better algorithm first
+    assert p1["tdmpc"][3] == pytest.approx(1 - p1["tdmpc"][1], abs=1e-9)  # gap = 1 - mean (scores < 1)
+
+
+def test_curve_estimates_per_env() -> None:
+    curves = plots.curve_estimates(_frame(), ENVS[1], reps=200, seed=0)
+    steps, point, ci = curves["eq-tdmpc-O"]
+    assert steps.tolist() == list(STEPS) and point.shape == (3,) and ci.shape == (2, 3)
+    assert np.all(np.diff(point) > 0)  # the synthetic scores rise with steps
+    again = plots.curve_estimates(_frame(), ENVS[1], reps=200, seed=0)
+    np.testing.assert_array_equal(again["eq-tdmpc-O"][2], ci)
+
+
+def test_profiles_and_probability_of_improvement() -> None:
+    df = _frame()
+    taus, prof, cis = plots.profile_estimates(df, reps=200, seed=0)
+    assert prof["tdmpc"].shape == taus.shape and cis["tdmpc"].shape == (2, len(taus))
+    assert prof["tdmpc"][0] == 1.0 and np.all(np.diff(prof["tdmpc"]) <= 0)
+    p, ci = plots.improvement_estimates(df, reps=200, seed=0)
+    assert list(p) == ["eq-tdmpc-O,tdmpc"] and ci["eq-tdmpc-O,tdmpc"].shape == (2,)
+    assert 0.5 < p["eq-tdmpc-O,tdmpc"] <= 1.0
+
+
+def test_unequal_seed_counts_use_the_common_number() -> None:
+    df = _frame()
+    df = df[~((df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 4))]
+    mats, _ = plots.final_score_matrices(df)
+    assert mats["tdmpc"].shape == (4, 2) and mats["eq-tdmpc-O"].shape == (5, 2)
+
+
+def test_make_plots_writes_png_and_pdf(tmp_path: Path) -> None:
+    paths = plots.make_plots(_frame(n_seeds=3), tmp_path, reps=100, seed=0)
+    names = sorted(p.name for p in paths)
+    assert names == sorted(f"{stem}.{ext}" for stem in ("aggregate", "curve_GMDP_A-v0", "curve_GMDP_B-v0",
+                                                       "profile", "improvement") for ext in ("png", "pdf"))
+    assert all(p.stat().st_size > 1000 for p in paths)
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+
+
+def test_report_table_from_store(tmp_path: Path) -> None:
+    df = _frame(n_seeds=2)
+    for (label, algo, env, seed), g in df.groupby(["label", "algo", "env", "seed"]):
+        f = RunFiles(tmp_path / f"{label}_{env.replace('/', '_')}_{seed}")
+        f.dir.mkdir()
+        f.write_meta({"algo": algo, "group": "O" if algo == "eq-tdmpc" else None, "env": env, "seed": seed,
+                      "preset": "cpu", "overrides": {}, "status": "done", "env_steps": 3000, "steps": 3000,
+                      "timings": {"total_s": 3725.0}, "steps_per_s": 12.5,
+                      "param_counts": {"total": 1234 if algo == "tdmpc" else 1200}})
+        for step, gs in g.groupby("env_step"):
+            f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0)
+    text = report.render(tmp_path, reps=100, seed=0)
+    assert f"## {ENVS[0]}" in text and f"## {ENVS[1]}" in text
+    row = next(ln for ln in text.splitlines() if ln.startswith("| eq-tdmpc-O"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "2 (2/0)" and cells[2] == "3,000" and cells[6] == "1:02:05" and cells[7] == "12.5"
+    assert cells[8] == "1,200"
+    # the best algorithm reaches 80% of the best final score at the latest at its last eval
+    assert cells[5] in ("1,000", "2,000", "3,000")
+    t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
+    assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]

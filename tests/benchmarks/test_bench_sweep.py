@@ -1,0 +1,285 @@
+"""End-to-end gmdp-bench with real agents (smoke preset, tiny runs): sweep, status, plot, report, resume
+after SIGKILL, failing runs, locks, and the Ray launcher against a real local head."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import benchmarks
+from benchmarks import spec
+from benchmarks.store import RunFiles, RunLock
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+ENV3D = "GMDP/PointMass3D-1ball-v0"
+# Smoke preset: 400 env steps of random actions, then planning. 600 steps with an eval every 300 gives
+# two checkpoints and two eval points per run; log_every (a field of both TD-MPCs) fills train.csv.
+TINY = ["--preset", "smoke", "--steps", "600", "--eval-every", "300", "--eval-episodes", "1",
+        "--threads", "1", "--progress", "never", "--set", "log_every=25"]
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "MUJOCO_GL": "egl", "PYTHONPATH": os.pathsep.join([str(HERE), str(ROOT)])}
+
+
+def bench(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
+    """Run the real CLI in a subprocess (real exit codes, real worker processes)."""
+    return subprocess.run([sys.executable, "-m", "benchmarks.cli", *args], capture_output=True, text=True,
+                          cwd=ROOT, env=_env(), timeout=timeout, **kw)
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The acceptance sweep in miniature: 2 algos x 1 env x 2 seeds, two workers."""
+    out = tmp_path_factory.mktemp("bench") / "smoke-runs"
+    r = bench("run", "--algos", "eq-tdmpc:O,tdmpc", "--envs", ENV3D, "--seeds", "2", "--workers", "2",
+              "--out", str(out), *TINY)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "4 done" in r.stdout
+    return out
+
+
+def test_sweep_store_contents(sweep: Path) -> None:
+    runs = benchmarks.load_runs(sweep)
+    assert len(runs) == 4 and set(runs["status"]) == {"done"}
+    assert sorted(runs["label"].unique()) == ["eq-tdmpc-O", "tdmpc"]
+    df = benchmarks.load(sweep)
+    # 4 runs x 2 eval steps x 1 episode, long format, scores normalised by 1000
+    assert len(df) == 8 and sorted(df["env_step"].unique()) == [300, 600]
+    assert (df["score"] == df["return"] / 1000).all() and df["return"].between(0, 1000).all()
+    meta = json.loads((Path(runs["path"][0]) / "run.json").read_text())
+    for key in ("config", "versions", "git", "host", "started_at", "ended_at", "timings", "env_spec",
+                "param_counts", "steps_per_s"):
+        assert meta.get(key) is not None, key
+    assert meta["config"]["preset"] == "smoke" and meta["versions"]["torch"]
+    assert meta["env_spec"]["id"] == ENV3D and meta["param_counts"]["total"] > 0
+    eq = runs[runs["label"] == "eq-tdmpc-O"].iloc[0]
+    assert json.loads((Path(eq["path"]) / "run.json").read_text())["config"]["group"] == "O"
+    train = RunFiles(Path(runs["path"][0])).read_train()
+    assert train["env_step"].is_monotonic_increasing and train["env_step"].max() == 600
+    assert {"consistency_loss", "steps_per_s"} <= set(train)
+
+
+def test_rerun_skips_done_runs(sweep: Path) -> None:
+    before = {p: p.stat().st_mtime_ns for p in sweep.glob("*/eval.csv")}
+    r = bench("run", "--algos", "eq-tdmpc:O,tdmpc", "--envs", ENV3D, "--seeds", "2", "--out", str(sweep), *TINY)
+    assert r.returncode == 0 and "4 skipped" in r.stdout, r.stdout + r.stderr[-2000:]
+    assert before == {p: p.stat().st_mtime_ns for p in sweep.glob("*/eval.csv")}
+
+
+def test_status(sweep: Path) -> None:
+    r = bench("status", str(sweep))
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if "__" in ln]
+    assert len(lines) == 4 and all(" done " in ln and "600/600" in ln for ln in lines)
+    assert "total: 4 done" in r.stdout
+
+
+def test_plot(sweep: Path, tmp_path: Path) -> None:
+    out = tmp_path / "plots"
+    r = bench("plot", str(sweep), "--out", str(out), "--reps", "200")
+    assert r.returncode == 0, r.stderr[-3000:]
+    names = {p.name for p in out.iterdir()}
+    slug = ENV3D.replace("/", "_")
+    for stem in ("aggregate", f"curve_{slug}", "profile", "improvement"):
+        for ext in ("png", "pdf"):
+            assert f"{stem}.{ext}" in names and (out / f"{stem}.{ext}").stat().st_size > 1000
+
+
+def test_report(sweep: Path) -> None:
+    r = bench("report", str(sweep), "--reps", "200")
+    assert r.returncode == 0, r.stderr[-3000:]
+    text = (sweep / "report.md").read_text()
+    assert text.strip() == r.stdout.strip()
+    assert f"## {ENV3D}" in text
+    rows = [ln for ln in text.splitlines() if ln.startswith("| eq-tdmpc-O") or ln.startswith("| tdmpc")]
+    assert len(rows) == 2
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1] == "2 (2/0)" and cells[2] == "600"
+        assert "[" in cells[3] and cells[7] != "—" and int(cells[8].replace(",", "")) > 0
+
+
+def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
+    ev = pd.read_csv(run_dir / "eval.csv")
+    return list(zip(ev["env_step"].tolist(), ev["return"].tolist()))
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) -> None:
+    """Kill -9 a sweep right after its first checkpoint, rerun it: same eval curve as the uninterrupted
+    run of the same seed in the module's sweep (same arguments, so the same run id)."""
+    args = ["--algos", "tdmpc", "--envs", ENV3D, "--seed-list", "0", *TINY]
+    killed = tmp_path / "killed"
+    (ref_run,) = [p for p in sweep.iterdir() if p.name.startswith("tdmpc__") and "__s0__" in p.name]
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.cli", "run", *args, "--out", str(killed)],
+                            cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)  # its own process group: the sweep and its worker
+    ckpt = killed / ref_run.name / "checkpoint.pt"
+    try:
+        deadline = time.monotonic() + 240
+        while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert ckpt.exists(), "no checkpoint appeared"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the group this test started, nothing else
+        proc.wait()
+    meta = json.loads((killed / ref_run.name / "run.json").read_text())
+    assert meta["status"] == "running" and meta["env_steps"] < 600  # died mid-run, recording nothing
+    r = bench("status", str(killed))
+    assert " partial " in r.stdout, r.stdout
+
+    r = bench("run", *args, "--out", str(killed))
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
+    resumed = json.loads((killed / ref_run.name / "run.json").read_text())
+    assert resumed["status"] == "done" and resumed["attempts"] == 2
+    assert resumed["history"][-1]["resumed_from"] >= 300
+    assert [s for s, _ in _eval_returns(ref_run)] == [300, 600]
+    assert _eval_returns(killed / ref_run.name) == _eval_returns(ref_run)
+    # the redone chunk left no duplicate or missing training rows
+    cols = ["env_step", "consistency_loss"]
+    pd.testing.assert_frame_equal(pd.read_csv(killed / ref_run.name / "train.csv")[cols],
+                                  pd.read_csv(ref_run / "train.csv")[cols])
+
+
+@pytest.mark.slow
+def test_failing_runs_are_recorded_and_the_sweep_goes_on(tmp_path: Path) -> None:
+    out = tmp_path / "fail"
+    # one worker: the second run starts only after the first one failed
+    envs = "bench_faulty_envs:GMDPTest/Raising-v0,bench_faulty_envs:GMDPTest/NaNReward-v0"
+    r = bench("run", "--algos", "tdmpc", "--envs", envs, "--out", str(out), "--preset", "smoke",
+              "--steps", "500", "--eval-every", "500", "--eval-episodes", "1", "--threads", "1",
+              "--set", "log_every=1", "--progress", "never")
+    assert r.returncode == 1, r.stdout + r.stderr[-3000:]
+    assert "2 failed" in r.stdout
+    assert r.stderr.count("FAILED") == 2 and "simulated env crash" in r.stderr
+    runs = benchmarks.load_runs(out).set_index("env")
+    for env in ("bench_faulty_envs:GMDPTest/Raising-v0", "bench_faulty_envs:GMDPTest/NaNReward-v0"):
+        assert runs.loc[env, "status"] == "failed" and runs.loc[env, "error"]
+        meta = json.loads((Path(runs.loc[env, "path"]) / "run.json").read_text())
+        assert meta["error"]["traceback"] and meta["ended_at"]
+    raising = json.loads((Path(runs.loc["bench_faulty_envs:GMDPTest/Raising-v0", "path"]) / "run.json").read_text())
+    assert "simulated env crash" in raising["error"]["message"]
+    st = bench("status", str(out))
+    assert st.stdout.count(" failed ") == 2 and "simulated env crash" in st.stdout
+
+
+def test_nan_loss_in_log_fails_the_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The harness itself rejects a non-finite logged metric (even if the agent does not raise)."""
+    from agents.tdmpc.agent import TDMPC
+    from benchmarks import runner
+
+    def learn(self, env, n, log=None):
+        self.env_steps += n
+        log({"env_step": self.env_steps, "value_loss": float("nan")})
+
+    monkeypatch.setattr(TDMPC, "learn", learn)
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    (rs,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 100, 100, 1)
+    res = runner.execute_run(rs, tmp_path)
+    assert res["status"] == "failed" and "non-finite value_loss" in res["error"]
+    meta = RunFiles(tmp_path / rs.run_id).read_meta()
+    assert meta["status"] == "failed" and meta["error"]["type"] == "NonFiniteLoss"
+    assert not (tmp_path / rs.run_id / "eval.csv").exists()
+
+
+def test_locked_run_is_left_alone(tmp_path: Path) -> None:
+    (rs,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 400, 400, 1)
+    run_dir = tmp_path / rs.run_id
+    run_dir.mkdir(parents=True)
+    RunFiles(run_dir).write_meta({"status": "running", "marker": "other sweep"})
+    with RunLock(run_dir):  # as if a second sweep were training this run right now
+        r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", "smoke",
+                  "--steps", "400", "--eval-every", "400", "--eval-episodes", "1", "--progress", "never")
+    assert r.returncode == 0, r.stderr
+    assert "1 locked" in r.stdout and "another process is running it" in r.stderr
+    assert RunFiles(run_dir).read_meta() == {"status": "running", "marker": "other sweep"}
+    assert sorted(p.name for p in run_dir.iterdir()) == [".lock", "run.json"]
+
+
+def _ray_env() -> dict[str, str]:
+    # A private test cluster: no token auth (Ray >= 2.5x enables it by default on some setups).
+    return {**_env(), "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pids_of_session(marker: str) -> list[int]:
+    """Processes whose command line names this test's private Ray temp dir."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if marker in (d / "cmdline").read_bytes().decode(errors="replace"):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return [p for p in pids if p != os.getpid()]
+
+
+@pytest.fixture
+def ray_head(tmp_path_factory: pytest.TempPathFactory):
+    """A real local Ray head on 127.0.0.1 (own ports and temp dir), torn down by pid afterwards."""
+    port = _free_port()
+    temp_dir = Path("/tmp") / f"ray_gmdp_{os.getpid()}_{port}"  # short: Ray's socket paths are length-limited
+    ray_bin = Path(sys.executable).with_name("ray")
+    cmd = [str(ray_bin), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(port),
+           "--num-cpus", "2", "--include-dashboard", "false", "--temp-dir", str(temp_dir),
+           "--disable-usage-stats"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=_ray_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # the GCS port accepts connections once the head is up
+            assert proc.poll() is None, "ray start exited early"
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the Ray head did not come up in 120 s")
+        yield f"127.0.0.1:{port}"
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid in _pids_of_session(str(temp_dir)):  # Ray daemons that left the group
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+@pytest.mark.slow
+def test_ray_launcher_against_local_head(ray_head: str, tmp_path: Path) -> None:
+    out = tmp_path / "ray-runs"
+    r = subprocess.run([sys.executable, "-m", "benchmarks.cli", "run", "--algos", "tdmpc", "--envs", ENV3D,
+                        "--seeds", "1", "--launcher", "ray", "--address", ray_head, "--out", str(out),
+                        "--preset", "smoke", "--steps", "400", "--eval-every", "400", "--eval-episodes", "1",
+                        "--threads", "1", "--progress", "never"],
+                       capture_output=True, text=True, cwd=ROOT, env=_ray_env(), timeout=400)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+    runs = benchmarks.load_runs(out)
+    assert len(runs) == 1 and runs["status"].item() == "done"
+    meta = json.loads((Path(runs["path"].item()) / "run.json").read_text())
+    assert meta["pid"] != os.getpid() and len(benchmarks.load(out)) == 1
