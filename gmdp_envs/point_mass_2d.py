@@ -32,7 +32,7 @@ import numpy as np
 from dm_control.suite import point_mass as _dm_point_mass
 
 from gmdp_envs._physics_env import DMControlTaskEnv
-from gmdp_envs.symmetry import GeometricSymmetry, make_fields
+from gmdp_envs.symmetry import GeometricSymmetry
 
 __all__ = ["PointMass2DEnv", "make_symmetry"]
 
@@ -43,12 +43,7 @@ ACT_SPEC = (("force", "vector"),)
 
 def make_symmetry() -> GeometricSymmetry:
     """The fields and exact group (D4) of the planar point mass."""
-    return GeometricSymmetry(
-        dim=2,
-        exact_group=EXACT_GROUP,
-        obs_fields=make_fields(OBS_SPEC, 2),
-        act_fields=make_fields(ACT_SPEC, 2),
-    )
+    return GeometricSymmetry.from_spec(2, EXACT_GROUP, OBS_SPEC, ACT_SPEC)
 
 
 class PointMass2DEnv(DMControlTaskEnv):

@@ -45,7 +45,7 @@ from dm_control.suite import base, common
 from dm_control.utils import rewards
 
 from gmdp_envs._physics_env import CONTROL_TIMESTEP, EPISODE_STEPS, DMControlTaskEnv
-from gmdp_envs.symmetry import GeometricSymmetry, make_fields
+from gmdp_envs.symmetry import GeometricSymmetry
 
 __all__ = [
     "PointMass3DEnv",
@@ -234,12 +234,7 @@ def make_symmetry(n_balls: int = 1) -> GeometricSymmetry:
     """Fields and exact group (O(3)) of ``n_balls`` 3D point masses."""
     obs_spec = [(f"ball{i}_{k}", "vector") for i in range(n_balls) for k in ("pos", "vel")]
     act_spec = [(f"ball{i}_force", "vector") for i in range(n_balls)]
-    return GeometricSymmetry(
-        dim=3,
-        exact_group=EXACT_GROUP,
-        obs_fields=make_fields(obs_spec, 3),
-        act_fields=make_fields(act_spec, 3),
-    )
+    return GeometricSymmetry.from_spec(3, EXACT_GROUP, obs_spec, act_spec)
 
 
 class PointMass3DEnv(DMControlTaskEnv):

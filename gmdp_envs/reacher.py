@@ -39,7 +39,7 @@ import numpy as np
 from dm_control.suite import reacher as _dm_reacher
 
 from gmdp_envs._physics_env import DMControlTaskEnv
-from gmdp_envs.symmetry import GeometricSymmetry, make_fields
+from gmdp_envs.symmetry import GeometricSymmetry
 
 __all__ = ["ReacherEnv", "make_symmetry", "TARGET_SIZES"]
 
@@ -59,12 +59,7 @@ ACT_SPEC = (("shoulder_torque", "pseudoscalar"), ("wrist_torque", "pseudoscalar"
 
 def make_symmetry() -> GeometricSymmetry:
     """The fields and exact group (O(2)) of the planar reacher."""
-    return GeometricSymmetry(
-        dim=2,
-        exact_group=EXACT_GROUP,
-        obs_fields=make_fields(OBS_SPEC, 2),
-        act_fields=make_fields(ACT_SPEC, 2),
-    )
+    return GeometricSymmetry.from_spec(2, EXACT_GROUP, OBS_SPEC, ACT_SPEC)
 
 
 def encode_observation(dm_obs: dict[str, np.ndarray]) -> np.ndarray:

@@ -169,6 +169,17 @@ class GeometricSymmetry:
         self.obs_dim: int = self.obs_fields[-1].stop
         self.act_dim: int = self.act_fields[-1].stop
 
+    @classmethod
+    def from_spec(
+        cls,
+        dim: int,
+        exact_group: str,
+        obs_spec: Sequence[tuple[str, str]],
+        act_spec: Sequence[tuple[str, str]],
+    ) -> "GeometricSymmetry":
+        """Build from ``(name, kind)`` lists laid out consecutively (see `make_fields`)."""
+        return cls(dim, exact_group, make_fields(obs_spec, dim), make_fields(act_spec, dim))
+
     # ------------------------------------------------------------------ validation
     def _validate_exact_group(self, name: Any) -> str:
         allowed_cont = [_CONTINUOUS[self.dim], _SO[self.dim]]

@@ -274,3 +274,24 @@ def test_import_does_not_import_torch_or_escnn() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_snapshot_resumes_bit_identically(env_id: str) -> None:
+    """get_snapshot/set_snapshot carry the float64 simulator state that the float32 observation rounds."""
+    rng = np.random.default_rng(0)
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=3)
+    for _ in range(50):
+        env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+    snapshot = env.get_snapshot()
+    actions = rng.uniform(-1, 1, (100, *env.action_space.shape)).astype(np.float32)
+    original = [env.step(a)[:2] for a in actions]
+    fresh = gym.make(env_id).unwrapped
+    fresh.reset(seed=99)  # a different episode (and target) until the snapshot is set
+    fresh.set_snapshot(snapshot)
+    resumed = [fresh.step(a)[:2] for a in actions]
+    for (o1, r1), (o2, r2) in zip(original, resumed):
+        assert np.array_equal(o1, o2) and r1 == r2
+    with pytest.raises(ValueError, match="snapshot keys"):
+        fresh.set_snapshot({"physics": snapshot["physics"]})
