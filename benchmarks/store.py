@@ -62,6 +62,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are meant to be shared and read
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
