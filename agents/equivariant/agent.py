@@ -32,6 +32,7 @@ from agents.tdmpc.agent import TDMPC
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, build_components
 
+from .fourier import check_fourier_group
 from .mlp import BACKENDS
 from .networks import (
     COMPONENT_KINDS,
@@ -63,7 +64,9 @@ class EqTDMPCConfig(TDMPCConfig):
         group: finite group name accepted by ``env.unwrapped.symmetry.group`` (2D: ``D4``, ``D8``, ``C8``...;
             3D: ``O``, ``I``, ``Oh``, ``Ih``), or ``"auto"`` (2D: D8 if exact else the largest exact D_N;
             3D: I). Resolved at construction and recorded in the agent's config.
-        backend: equivariant MLP backend, ``"escnn"`` (dense) or ``"fourier"`` (irrep basis).
+        backend: equivariant MLP backend, ``"escnn"`` (dense), ``"fourier"`` (irrep basis: the same function
+            class, several times faster) or ``"auto"`` (fourier where G has only real-type irreps, as D_N, O, I,
+            Oh, Ih do; else escnn). Resolved at construction and recorded in the agent's config.
         eq_encoder, eq_dynamics, eq_reward, eq_q, eq_pi: make that component equivariant (False: plain MLP
             on the flat vectors, the paper's ablations).
         latent_fields: regular fields of the latent; 0: ``round(latent_dim / sqrt(|G|))``.
@@ -71,7 +74,7 @@ class EqTDMPCConfig(TDMPCConfig):
     """
 
     group: str = "auto"
-    backend: str = "escnn"
+    backend: str = "auto"
     eq_encoder: bool = True
     eq_dynamics: bool = True
     eq_reward: bool = True
@@ -83,8 +86,8 @@ class EqTDMPCConfig(TDMPCConfig):
     def validate(self) -> None:
         """TD-MPC's checks plus the equivariance options."""
         super().validate()
-        if self.backend not in BACKENDS:
-            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(BACKENDS)}")
+        if self.backend not in (*BACKENDS, "auto"):
+            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(BACKENDS)}, auto")
         if self.latent_fields < 0:
             raise ValueError(f"latent_fields must be >= 0 (0: automatic), got {self.latent_fields}")
         if not isinstance(self.group, str) or not self.group:
@@ -117,6 +120,15 @@ def resolve_group(symmetry: Any, name: str) -> str:
             stacklevel=3,
         )
     return name
+
+
+def fourier_supports(group: Any) -> bool:
+    """Whether the fourier backend handles ``group`` (finite, only real-type irreps)."""
+    try:
+        check_fourier_group(group)
+    except ValueError:
+        return False
+    return True
 
 
 def _is_signed_permutation(m: np.ndarray, atol: float = 1e-6) -> bool:
@@ -171,6 +183,8 @@ class EqTDMPC(TDMPC):
         name = resolve_group(sym, c.group)
         c.group = name  # record the resolved group with the run
         G, obs_type, act_type = sym.to_escnn(name)
+        if c.backend == "auto":
+            c.backend = "fourier" if fourier_supports(G) else "escnn"  # record the resolved backend too
         order = int(G.order())
         n_lat = c.latent_fields or default_latent_fields(c.latent_dim, order)
         spaces = make_spaces(G, obs_type, act_type, n_lat)

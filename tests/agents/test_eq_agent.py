@@ -18,12 +18,14 @@ pytest.importorskip("escnn")
 
 from agents.equivariant.agent import EqTDMPC  # noqa: E402
 from agents.equivariant.escnn_mlp import EscnnMLP  # noqa: E402
+from agents.equivariant.fourier import FourierMLP  # noqa: E402
 from agents.tdmpc.action_space import FieldGeometry  # noqa: E402
 from agents.tdmpc.planner import PlanNoise, num_pi_trajs, plan  # noqa: E402
 
 ENV_2D, ENV_3D = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0"
-CASES = [(ENV_2D, "D4"), (ENV_2D, "D8"), (ENV_3D, "O"), (ENV_3D, "I")]
-IDS = [f"{g}" for _, g in CASES]
+CASES = [(ENV_2D, "D4", "escnn"), (ENV_2D, "D8", "escnn"), (ENV_3D, "O", "escnn"), (ENV_3D, "I", "escnn"),
+         (ENV_2D, "D8", "fourier"), (ENV_3D, "I", "fourier")]
+IDS = [f"{g}-{b}" for _, g, b in CASES]
 # Tiny networks and planner: the properties tested do not depend on size.
 TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=3,
             mixture_coef=0.25, batch_size=16, seed_steps=10, seed_updates=2, std_schedule_steps=50,
@@ -63,9 +65,9 @@ def _noise(agent, seed):
 
 @pytest.fixture(scope="module", params=CASES, ids=IDS)
 def tiny_agent(request):
-    env_id, group = request.param
+    env_id, group, backend = request.param
     env = gym.make(env_id)
-    agent = _make(env, group)
+    agent = _make(env, group, backend=backend)
     _perturb(agent)
     obs, _ = env.reset(seed=3)
     yield agent, torch.as_tensor(obs, dtype=torch.float32) * 3.0
@@ -122,7 +124,7 @@ def test_policy_prior_equivariant_every_element(tiny_agent):
 
 
 @pytest.mark.parametrize("preset", ["paper", "cpu"])
-@pytest.mark.parametrize("env_id,group", CASES, ids=IDS)
+@pytest.mark.parametrize("env_id,group", [(ENV_2D, "D4"), (ENV_2D, "D8"), (ENV_3D, "O"), (ENV_3D, "I")])
 def test_param_counts_within_10_percent(env_id, group, preset):
     """Counting needs no networks: check the plan of the agent at both presets (construction is tested below)."""
     env = gym.make(env_id)
@@ -181,9 +183,10 @@ def test_losses_go_down_on_fixed_buffer():
     assert summary["consistency_loss"][1] < 0.1
 
 
-def test_ema_changes_escnn_targets_in_eval_mode():
+@pytest.mark.parametrize("backend", ["escnn", "fourier"])
+def test_ema_changes_targets_in_eval_mode(backend):
     env = gym.make(ENV_3D)
-    agent = _make(env, "O", update_freq=1, tau=0.5)
+    agent = _make(env, "O", update_freq=1, tau=0.5, backend=backend)
     agent.learn(env, 200)
     target = agent.model_target
     assert not target.training
@@ -200,7 +203,8 @@ def test_ema_changes_escnn_targets_in_eval_mode():
     fresh.train()
     assert torch.allclose(fresh(z, a), after, atol=1e-6)
     fresh.eval()
-    assert any(isinstance(m, EscnnMLP) for m in target.modules())
+    backend_class = EscnnMLP if backend == "escnn" else FourierMLP
+    assert any(isinstance(m, backend_class) for m in target.modules())
 
 
 def test_save_load_continue_identical(tmp_path):
@@ -271,11 +275,19 @@ def test_ablation_plain_components():
     env = gym.make(ENV_3D)
     agent = _make(env, "O", eq_encoder=False, eq_q=False)
     comps = agent.model.components
-    assert not any(isinstance(m, EscnnMLP) for m in comps["encoder"].modules())
-    assert not any(isinstance(m, EscnnMLP) for m in comps["q1"].modules())
-    assert any(isinstance(m, EscnnMLP) for m in comps["dynamics"].modules())
+    eq = (EscnnMLP, FourierMLP)
+    assert not any(isinstance(m, eq) for m in comps["encoder"].modules())
+    assert not any(isinstance(m, eq) for m in comps["q1"].modules())
+    assert any(isinstance(m, eq) for m in comps["dynamics"].modules())
     lat = agent.eq_spaces.latent_dim
     assert comps["encoder"](torch.zeros(2, agent.obs_dim)).shape == (2, lat)
     assert comps["q2"](torch.zeros(2, lat), torch.zeros(2, agent.act_dim)).shape == (2, 1)
     plain = _make(env, "O", eq_encoder=False, eq_dynamics=False, eq_reward=False, eq_q=False, eq_pi=False)
     assert plain.model.components["encoder"](torch.zeros(1, plain.obs_dim)).shape == (1, TINY["latent_dim"])
+
+
+def test_auto_backend_is_fourier_where_supported_and_recorded():
+    env = gym.make(ENV_2D)
+    assert _make(env, "D4").config.backend == "fourier"
+    assert _make(env, "C4").config.backend == "escnn"  # C_N has complex-type irreps: escnn handles them
+    assert _make(env, "D4", backend="escnn").config.backend == "escnn"
