@@ -33,14 +33,16 @@ $(STAMP): pyproject.toml | sysdeps
 test: setup
 	$(VPY) -m pytest -q
 
-# Small on purpose (<15 min on 2 idle cores): smoke-size networks, 6k env steps, eq-tdmpc with the octahedral
-# group (the default icosahedral one costs ~2.5x more), one run per core. Rerunning resumes/skips.
+# Small on purpose (<15 min on 2 cores): smoke-size networks, 6k env steps, eq-tdmpc with the octahedral
+# group (the default icosahedral one costs ~2.5x more), one run per core. Finished runs in DEMO_OUT are
+# skipped and partial ones resumed: `make demo DEMO_OUT=/tmp/demo` trains from scratch elsewhere.
+DEMO_OUT ?= results/demo
 DEMO_RUN := --envs GMDP/PointMass3D-1ball-v0 --seeds 2 --preset smoke --steps 6000 --eval-every 1500 \
-	--eval-episodes 2 --workers 2 --threads 1 --out results/demo/runs
+	--eval-episodes 2 --workers 2 --threads 1 --out $(DEMO_OUT)/runs
 demo: setup
 	$(VENV)/bin/gmdp-bench run --algos eq-tdmpc:O,tdmpc $(DEMO_RUN)
-	$(VENV)/bin/gmdp-bench plot results/demo/runs --out results/demo/plots
-	$(VENV)/bin/gmdp-bench report results/demo/runs --out results/demo/report.md
+	$(VENV)/bin/gmdp-bench plot $(DEMO_OUT)/runs --out $(DEMO_OUT)/plots
+	$(VENV)/bin/gmdp-bench report $(DEMO_OUT)/runs --out $(DEMO_OUT)/report.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache
