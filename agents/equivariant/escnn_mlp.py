@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.equivariant.mlp import tdmpc_init_scale
+
 __all__ = ["EscnnMLP", "RegularLayerNorm", "as_fields"]
 
 
@@ -84,10 +86,7 @@ def _init_linear(lin) -> None:
     the bias starts at zero (TD-MPC zeroes its biases).
     """
     lin.weights.normal_()
-    matrix, _ = lin.expand_parameters()
-    n_out, n_in = matrix.shape
-    rms = matrix.pow(2).mean().sqrt().clamp_min(1e-12)
-    lin.weights.mul_(1.0 / (math.sqrt(max(n_in, n_out)) * rms))
+    lin.weights.mul_(tdmpc_init_scale(lin.expand_parameters()[0]))
     if lin.bias is not None:
         lin.bias.zero_()
 

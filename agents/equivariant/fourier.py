@@ -47,6 +47,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.equivariant.mlp import tdmpc_init_scale
+
 __all__ = ["FourierLinear", "FourierMLP", "check_fourier_group"]
 
 # An irrep is keyed by its escnn id (a tuple); orders below are always the group's ``irreps()`` order.
@@ -412,6 +414,9 @@ class FourierMLP(nn.Module):
 
         sides = [in_repr, *hidden, out_repr]
         self.layers = nn.ModuleList(FourierLinear(group, a, b) for a, b in zip(sides[:-1], sides[1:]))
+        with torch.no_grad():  # the same starting scale as the escnn backend (TD-MPC's init)
+            for layer in self.layers:
+                layer.weight.mul_(tdmpc_init_scale(layer.expanded()[0]))
         if self.first_layer_norm_tanh:
             self.norm_weight = nn.Parameter(torch.ones(hidden[0]))
             self.norm_bias = nn.Parameter(torch.zeros(hidden[0]))

@@ -9,6 +9,8 @@ escnn-style equivariant linear layers):
 
 from __future__ import annotations
 
+import math
+
 from collections import Counter
 from collections.abc import Sequence
 
@@ -18,6 +20,17 @@ __all__ = ["BACKENDS", "build_equivariant_mlp", "hom_dim", "n_trivial", "equivar
            "repr_size"]
 
 BACKENDS = ("escnn", "fourier")
+
+
+def tdmpc_init_scale(matrix: "torch.Tensor") -> float:
+    """Factor that gives a random equivariant layer's dense ``(out, in)`` matrix TD-MPC's init scale.
+
+    TD-MPC's orthogonal init has entry variance 1/max(fan_in, fan_out); both backends draw random
+    coefficients and rescale by this factor, so that they start alike.
+    """
+    n_out, n_in = matrix.shape
+    rms = float(matrix.pow(2).mean().sqrt().clamp_min(1e-12))
+    return 1.0 / (math.sqrt(max(n_in, n_out)) * rms)
 
 
 def build_equivariant_mlp(
