@@ -74,7 +74,8 @@ class EqTDMPCConfig(TDMPCConfig):
     """
 
     group: str = "auto"
-    backend: str = "auto"
+    # escnn stays the default until fourier is shown to learn as well (see the README's agent notes).
+    backend: str = "escnn"
     eq_encoder: bool = True
     eq_dynamics: bool = True
     eq_reward: bool = True

@@ -288,6 +288,6 @@ def test_ablation_plain_components():
 
 def test_auto_backend_is_fourier_where_supported_and_recorded():
     env = gym.make(ENV_2D)
-    assert _make(env, "D4").config.backend == "fourier"
-    assert _make(env, "C4").config.backend == "escnn"  # C_N has complex-type irreps: escnn handles them
+    assert _make(env, "D4", backend="auto").config.backend == "fourier"
+    assert _make(env, "C4", backend="auto").config.backend == "escnn"  # C_N has complex-type irreps
     assert _make(env, "D4", backend="escnn").config.backend == "escnn"
