@@ -74,7 +74,7 @@ class EqTDMPCConfig(TDMPCConfig):
     """
 
     group: str = "auto"
-    # escnn stays the default until fourier is shown to learn as well (see the README's agent notes).
+    # escnn stays the default until a learning comparison of the backends at a real preset exists.
     backend: str = "escnn"
     eq_encoder: bool = True
     eq_dynamics: bool = True
