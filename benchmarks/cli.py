@@ -54,6 +54,12 @@ def _steps(text: str) -> int:
     return int(f)
 
 
+def _add_bootstrap_args(parser: argparse.ArgumentParser) -> None:
+    """The rliable bootstrap options shared by `plot` and `report`."""
+    parser.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap replications (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (exposed for documentation and tests)."""
     p = _Parser(prog="gmdp-bench", description=__doc__.split("\n\n")[0],
@@ -108,16 +114,14 @@ def build_parser() -> argparse.ArgumentParser:
                                     "performance profiles and probability of improvement over tdmpc.")
     pl.add_argument("dir", metavar="DIR")
     pl.add_argument("--out", metavar="OUTDIR", help="figure directory (default DIR/plots)")
-    pl.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap replications (default 2000)")
-    pl.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    _add_bootstrap_args(pl)
 
     rp = sub.add_parser("report", help="markdown table per env and algorithm",
                         description="Final score with 95%% CI, IQM, steps to 80%% of the best final score, "
                                     "wall time, steps/s and parameter counts; printed and written.")
     rp.add_argument("dir", metavar="DIR")
     rp.add_argument("--out", metavar="FILE", help="markdown file (default DIR/report.md)")
-    rp.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap replications (default 2000)")
-    rp.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    _add_bootstrap_args(rp)
     return p
 
 

@@ -32,6 +32,7 @@ from gmdp_envs.groups import FiniteGroup, finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
 __all__ = [
+    "DM_CONTROL_SUITE_TASKS",
     "ENV_IDS",
     "PARAMETRIC_ENV_IDS",
     "KINDS",
@@ -62,6 +63,12 @@ _PARAMETRIC: dict[str, tuple[str, dict]] = {
     "GMDP/PointMass3D-v0": ("gmdp_envs.point_mass_3d:PointMass3DEnv", {}),
 }
 
+#: The ids that are dm_control suite tasks, with their (domain, task) in `dm_control.suite.load`.
+DM_CONTROL_SUITE_TASKS: dict[str, tuple[str, str]] = {
+    "GMDP/PointMass2D-v0": ("point_mass", "easy"),
+    "GMDP/Reacher-easy-v0": ("reacher", "easy"),
+    "GMDP/Reacher-hard-v0": ("reacher", "hard"),
+}
 #: The registered fixed ids (each makes one specific task).
 ENV_IDS: tuple[str, ...] = tuple(_FIXED)
 #: Ids that take task parameters as `gym.make` kwargs (`n_balls`, `target_size`).

@@ -25,11 +25,7 @@ import numpy as np
 import gmdp_envs
 
 TARGET_RATIO = 1.5
-SUITE_TASKS = {
-    "GMDP/PointMass2D-v0": ("point_mass", "easy"),
-    "GMDP/Reacher-easy-v0": ("reacher", "easy"),
-    "GMDP/Reacher-hard-v0": ("reacher", "hard"),
-}
+SUITE_TASKS = gmdp_envs.DM_CONTROL_SUITE_TASKS
 
 
 def _dm_reference(env_id: str):

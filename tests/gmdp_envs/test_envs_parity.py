@@ -16,17 +16,13 @@ import pytest
 from dm_control import suite
 from gymnasium.utils import seeding
 
-import gmdp_envs  # noqa: F401  (registers the ids)
+import gmdp_envs
 from gmdp_envs import point_mass_3d
 from gmdp_envs.reacher import encode_observation as encode_reacher
 
 N_STEPS = 1000
 
-SUITE_TASKS = {
-    "GMDP/PointMass2D-v0": ("point_mass", "easy"),
-    "GMDP/Reacher-easy-v0": ("reacher", "easy"),
-    "GMDP/Reacher-hard-v0": ("reacher", "hard"),
-}
+SUITE_TASKS = gmdp_envs.DM_CONTROL_SUITE_TASKS
 
 
 def _encode(domain: str, dm_obs) -> np.ndarray:
