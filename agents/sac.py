@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from agents import runtime
 from agents.config import config_from_dict
 from agents.tdmpc.agent import _atomic_torch_save, check_spaces, max_episode_steps
 
@@ -132,8 +133,7 @@ class SAC:
             raise ValueError(f"config must be a SACConfig, got {type(config).__name__}")
         config.validate()
         self.config = config
-        if config.num_threads > 0:
-            torch.set_num_threads(config.num_threads)
+        runtime.configure(config.num_threads)
         self.obs_dim, self.act_dim = check_spaces(env)
         self._max_episode_steps = max_episode_steps(env)
         self._env_ref: Any = None

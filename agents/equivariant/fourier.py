@@ -20,7 +20,7 @@ innermost, ``(|G|, c, B)`` in the group basis. The isotypic basis is ordered
 Inputs and outputs that are direct sums (``escnn.group.directsum``, e.g. ``latent + action``) are
 cut into segments where their change of basis is block diagonal; runs of regular fields inside them
 (a latent of regular fields) use the cheap ``|G| x |G|`` transforms instead of a dense one.
-The first-layer LayerNorm (TD-MPC's Q trunk) uses ``batch_norm``'s fused per-column statistics.
+The first-layer LayerNorm (TD-MPC's Q trunk) takes per-column statistics with outer-dimension reductions.
 
 Micro-benchmark (plain ``53-512-512-50`` MLP vs the equal-parameter equivariant one, both backends)::
 
@@ -41,11 +41,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 from agents.equivariant.mlp import tdmpc_init_scale
 
@@ -199,6 +201,136 @@ def _segments(group, spec) -> list[_Segment]:
     return segments
 
 
+def _is_plain(*tensors) -> bool:
+    """Whether no tensor is wrapped by a torch.func transform (vmap, grad): then out= kernels may be used."""
+    wrapped = torch._C._functorch.is_functorch_wrapped_tensor
+    return not any(t is not None and wrapped(t) for t in tensors)
+
+
+@dataclass(frozen=True)
+class _BlockLayout:
+    """Where each irrep block of a :class:`FourierLinear` lives, as row ranges of ``(rows, B)`` matrices.
+
+    ``blocks``: per weight block ``(o, i, d, n_out, n_in, w_start, in_row, out_row, first, bias_start)``:
+    the ``(n_out, n_in)`` matrix at ``weight[w_start:]`` maps rows ``in_row : in_row + d n_in`` of input
+    segment ``i`` (a ``(d, n_in, B)`` block) to rows ``out_row :`` of output segment ``o``; ``first`` marks
+    the first contribution to that output block, ``bias_start >= 0`` a trivial block with its bias.
+    ``fills``: output blocks without any input copy, ``(o, out_row, n, d, bias_start)`` (bias or zero).
+    """
+
+    out_rows: tuple[int, ...]
+    blocks: tuple[tuple, ...]
+    fills: tuple[tuple, ...]
+    bias_rows: tuple[tuple, ...]  # (o, out_row, n, bias_start) of every trivial block with a bias
+    n_bias: int
+
+    @staticmethod
+    def build(layer: "FourierLinear", dims: dict) -> "_BlockLayout":
+        def offsets(segments, used_per):
+            rows = []
+            for seg, used in zip(segments, used_per):
+                off, at = 0, {}
+                for r in used:
+                    at[r] = off
+                    off += dims[r] * seg.counts[r]
+                rows.append((at, off))
+            return rows
+
+        ins = offsets(layer.in_segments, layer._in_used)
+        outs = offsets(layer.out_segments, layer._out_used)
+        bias_at = np.cumsum([0] + layer._bias_sizes)
+        w_at = np.cumsum([0] + layer._w_sizes)
+        blocks, seen = [], set()
+        for k, (o, r, i, n_out, n_in) in enumerate(layer._blocks):
+            first = (o, r) not in seen
+            seen.add((o, r))
+            b0 = int(bias_at[o]) if r == layer._trivial and first else -1
+            blocks.append((o, i, dims[r], n_out, n_in, int(w_at[k]), ins[i][0][r], outs[o][0][r], first, b0))
+        fills = tuple((o, outs[o][0][r], seg.counts[r], dims[r], int(bias_at[o]) if r == layer._trivial else -1)
+                      for o, (seg, used) in enumerate(zip(layer.out_segments, layer._out_used))
+                      for r in used if (o, r) not in seen)
+        bias_rows = tuple((b[0], b[7], b[3], b[9]) for b in blocks if b[9] >= 0)
+        bias_rows += tuple((f[0], f[1], f[2], f[4]) for f in fills if f[4] >= 0)
+        return _BlockLayout(tuple(n for _, n in outs), tuple(blocks), fills, bias_rows, int(bias_at[-1]))
+
+
+class _IrrepBlocks(torch.autograd.Function):
+    """The irrep-basis stage of :class:`FourierLinear`: every block GEMM writes into one output buffer.
+
+    Forward and backward write each block's result into row ranges of preallocated ``(rows, B)``
+    buffers (``out=`` / in-place accumulation), where composing differentiable ops would cut the input
+    with ``split``, join the outputs with ``cat`` and do the same again for the gradients: four extra
+    copies of every activation. :meth:`FourierLinear._blocks_composite` is the same map in plain ops
+    (used under ``torch.func`` transforms); the tests check that both agree, gradients included.
+    """
+
+    @staticmethod
+    def forward(ctx, layout: _BlockLayout, weight: torch.Tensor, bias: torch.Tensor | None,
+                *isos: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        batch = isos[0].shape[1]
+        outs = [isos[0].new_empty(rows, batch) for rows in layout.out_rows]
+        for o, i, d, n_out, n_in, w0, ri, ro, first, b0 in layout.blocks:
+            w = weight[w0:w0 + n_out * n_in].view(n_out, n_in)
+            xb = isos[i][ri:ri + d * n_in].view(d, n_in, batch)
+            yb = outs[o][ro:ro + d * n_out].view(d, n_out, batch)
+            if d == 1:
+                if not first:
+                    yb[0].addmm_(w, xb[0])
+                elif b0 >= 0:
+                    torch.addmm(bias[b0:b0 + n_out, None], w, xb[0], out=yb[0])
+                else:
+                    torch.mm(w, xb[0], out=yb[0])
+            else:  # one batched GEMM over the d coordinates, the weight expanded with stride 0
+                we = w.expand(d, n_out, n_in)
+                if first:
+                    torch.bmm(we, xb, out=yb)
+                else:
+                    yb.baddbmm_(we, xb)
+        for o, ro, n, d, b0 in layout.fills:
+            yb = outs[o][ro:ro + d * n]
+            if b0 >= 0:
+                yb.copy_(bias[b0:b0 + n, None].expand(n, batch))
+            else:
+                yb.zero_()
+        ctx.layout = layout
+        ctx.save_for_backward(weight, *isos)
+        return tuple(outs)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, *grads: torch.Tensor):
+        layout = ctx.layout
+        weight, *isos = ctx.saved_tensors
+        need_w, need_b, need_x = ctx.needs_input_grad[1], ctx.needs_input_grad[2], ctx.needs_input_grad[3:]
+        batch = isos[0].shape[1]
+        grads = [g.contiguous() for g in grads]
+        gw = torch.empty_like(weight) if need_w else None
+        gxs = [torch.empty_like(x) if nx else None for x, nx in zip(isos, need_x)]
+        started = set()
+        for o, i, d, n_out, n_in, w0, ri, ro, first, b0 in layout.blocks:
+            g = grads[o][ro:ro + d * n_out].view(d, n_out, batch)
+            if need_w:  # sum over the d coordinates of g_m x_m^T
+                xb = isos[i][ri:ri + d * n_in].view(d, n_in, batch)
+                gwb = gw[w0:w0 + n_out * n_in].view(n_out, n_in)
+                torch.mm(g[0], xb[0].t(), out=gwb)
+                for m in range(1, d):
+                    gwb.addmm_(g[m], xb[m].t())
+            if gxs[i] is not None:
+                wt = weight[w0:w0 + n_out * n_in].view(n_out, n_in).t().expand(d, n_in, n_out)
+                gxb = gxs[i][ri:ri + d * n_in].view(d, n_in, batch)
+                if (i, ri) in started:
+                    gxb.baddbmm_(wt, g)
+                else:
+                    torch.bmm(wt, g, out=gxb)
+                    started.add((i, ri))
+        gb = None
+        if need_b:
+            gb = weight.new_zeros(layout.n_bias)
+            for o, ro, n, b0 in layout.bias_rows:
+                torch.sum(grads[o][ro:ro + n], dim=1, out=gb[b0:b0 + n])
+        return (None, gw, gb, *gxs)
+
+
 class FourierLinear(nn.Module):
     """G-equivariant linear map, computed in the irrep basis, with escnn ``nn.Linear``'s parameters.
 
@@ -255,6 +387,7 @@ class FourierLinear(nn.Module):
         for o, (s, used) in enumerate(zip(self.out_segments, self._out_used)):
             self.register_buffer(f"from_iso_{o}", torch.as_tensor(s.from_iso[:, s.rows_for(used)], dtype=dtype),
                                  persistent=False)
+        self._layout = _BlockLayout.build(self, dims)
         self.weight = nn.Parameter(torch.empty(sum(self._w_sizes), dtype=dtype))
         self.bias = nn.Parameter(torch.zeros(sum(self._bias_sizes), dtype=dtype)) if has_bias else None
         self.reset_parameters()
@@ -301,39 +434,13 @@ class FourierLinear(nn.Module):
             Per output segment: regular: ``(|G|, c B)`` in the group basis (unless ``escnn_out``);
             other: ``(B, size)``.
         """
-        blocks = []
-        for i, x in enumerate(xs):
-            iso = torch.mm(getattr(self, f"to_iso_{i}"), x).reshape(-1, batch)
-            parts = torch.split(iso, self._in_split[i], dim=0) if self._in_split[i] else ()
-            blocks.append({r: p.reshape(self._dims[r], -1, batch) for r, p in zip(self._in_used[i], parts)})
-        weights = torch.split(self.weight, self._w_sizes) if self._w_sizes else ()
-        biases = torch.split(self.bias, self._bias_sizes) if self.bias is not None else None
-        acc: dict[tuple[int, IrrepId], torch.Tensor] = {}
-        for (o, r, i, n_out, n_in), w in zip(self._blocks, weights):
-            w = w.reshape(n_out, n_in)
-            xb = blocks[i][r]
-            prev = acc.get((o, r))
-            if xb.shape[0] == 1:  # 1-dimensional irrep: a plain GEMM, with the bias or the sum fused in
-                if prev is not None:
-                    out = torch.addmm(prev[0], w, xb[0])
-                elif r == self._trivial:
-                    out = torch.addmm(biases[o].unsqueeze(1), w, xb[0])
-                else:
-                    out = torch.mm(w, xb[0])
-                acc[(o, r)] = out.unsqueeze(0)
-            else:
-                # bmm with a stride-0 expanded weight: one batched GEMM over m, no copies (torch.matmul
-                # would fold the batch into a transposed copy of xb).
-                we = w.expand(xb.shape[0], n_out, n_in)
-                acc[(o, r)] = torch.bmm(we, xb) if prev is None else torch.baddbmm(prev, we, xb)
+        isos = [torch.mm(getattr(self, f"to_iso_{i}"), x).reshape(-1, batch) for i, x in enumerate(xs)]
+        if _is_plain(self.weight, *isos):
+            outs = _IrrepBlocks.apply(self._layout, self.weight, self.bias, *isos)
+        else:  # under torch.func transforms (vmap over stacked parameters): the same map in plain ops
+            outs = self._blocks_composite(isos, batch)
         ys = []
-        for o, (s, used) in enumerate(zip(self.out_segments, self._out_used)):
-            parts = []
-            for r in used:
-                if (o, r) not in acc:  # the bias alone (no input copy of the trivial irrep)
-                    acc[(o, r)] = biases[o].reshape(1, -1, 1).expand(1, -1, batch)
-                parts.append(acc[(o, r)].reshape(-1, batch))
-            out = parts[0] if len(parts) == 1 else torch.cat(parts, dim=0)
+        for o, (s, out) in enumerate(zip(self.out_segments, outs)):
             mat = getattr(self, f"from_iso_{o}")
             if s.regular and not escnn_out:
                 ys.append(torch.mm(mat, out.reshape(mat.shape[1], -1)))
@@ -344,6 +451,32 @@ class FourierLinear(nn.Module):
             else:
                 ys.append(torch.mm(out.t(), mat.t()))
         return ys
+
+    def _blocks_composite(self, isos: list[torch.Tensor], batch: int) -> list[torch.Tensor]:
+        """:class:`_IrrepBlocks` in differentiable, vmappable torch ops (split, GEMMs, cat)."""
+        blocks = []
+        for i, iso in enumerate(isos):
+            parts = torch.split(iso, self._in_split[i], dim=0) if self._in_split[i] else ()
+            blocks.append({r: p.reshape(self._dims[r], -1, batch) for r, p in zip(self._in_used[i], parts)})
+        weights = torch.split(self.weight, self._w_sizes) if self._w_sizes else ()
+        biases = torch.split(self.bias, self._bias_sizes) if self.bias is not None else None
+        acc: dict[tuple[int, IrrepId], torch.Tensor] = {}
+        for (o, r, i, n_out, n_in), w in zip(self._blocks, weights):
+            w = w.reshape(n_out, n_in)
+            xb = blocks[i][r]
+            y = torch.matmul(w, xb)
+            if r == self._trivial and (o, r) not in acc:
+                y = y + biases[o].reshape(1, -1, 1)
+            acc[(o, r)] = y if (o, r) not in acc else acc[(o, r)] + y
+        outs = []
+        for o, used in enumerate(self._out_used):
+            parts = []
+            for r in used:
+                if (o, r) not in acc:  # the bias alone (no input copy of the trivial irrep)
+                    acc[(o, r)] = biases[o].reshape(1, -1, 1).expand(1, -1, batch)
+                parts.append(acc[(o, r)].reshape(-1, batch))
+            outs.append(parts[0] if len(parts) == 1 else torch.cat(parts, dim=0))
+        return outs
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, in_size) -> (B, out_size)``, both in escnn's bases (regular fields field-major)."""
@@ -434,18 +567,19 @@ class FourierMLP(nn.Module):
         """Output dimension."""
         return self.out_repr.size
 
-    def _layer_norm(self, h: torch.Tensor, c: int, batch: int) -> torch.Tensor:
+    def _layer_norm_tanh(self, h: torch.Tensor, c: int, batch: int) -> torch.Tensor:
         # Statistics over all |G| c features of each sample (invariant under the regular permutations).
-        # In the (|G| c, B) layout a sample is a column: batch_norm in training mode without running
-        # statistics computes exactly these per-column statistics (biased variance), with a fused
-        # kernel that is ~3x faster than composing mean/var here.
+        # In the (|G| c, B) layout a sample is a column: reductions over the outer dimension and one
+        # broadcast addcmul are each one vectorized pass, where var_mean/batch_norm over it are 10-30x
+        # slower. E[h^2] - E[h]^2 is safe here: pre-activations are near zero-mean at TD-MPC's init scale.
         n = self.order * c
-        if n > 1:
-            h3 = F.batch_norm(h.reshape(n, batch), None, None, training=True, eps=1e-5).reshape(self.order, c, batch)
-        else:  # a single feature normalizes to zero
-            h3 = torch.zeros_like(h).reshape(self.order, c, batch)
-        h3 = torch.addcmul(self.norm_bias.reshape(1, c, 1), h3, self.norm_weight.reshape(1, c, 1))
-        return h3.reshape(self.order, c * batch)
+        h2 = h.reshape(n, batch)
+        mean = h2.sum(0) / n
+        var = (h2.square().sum(0) / n - mean.square()).clamp_min(0.0)
+        scale = self.norm_weight[:, None] * torch.rsqrt(var + 1e-5)  # (c, B)
+        shift = self.norm_bias[:, None] - scale * mean
+        out = torch.addcmul(shift, h2.reshape(self.order, c, batch), scale)
+        return torch.tanh(out).reshape(self.order, c * batch)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map ``(B, in_repr.size)`` to ``(B, out_repr.size)`` (plain tensors, escnn's bases)."""
@@ -461,7 +595,7 @@ class FourierMLP(nn.Module):
                 break
             (h,) = hs
             if i == 0 and self.norm_weight is not None:
-                hs = [torch.tanh(self._layer_norm(h, self.hidden_fields[0], batch))]
+                hs = [self._layer_norm_tanh(h, self.hidden_fields[0], batch)]
             else:
                 hs = [F.elu(h)]
         return self.layers[-1].join_output(hs)

@@ -140,11 +140,11 @@ class EqDynamics(nn.Module):
 class EqInvariantHead(nn.Module):
     """Invariant scalar head on (z, a) (reward or Q); forward(z, a) -> (B, 1).
 
-    Structure: an equivariant trunk ``(z, a) -> [regular]*h_1 -> ... -> [regular]*h_k``, ELU, then the
-    invariant linear map from regular fields to a scalar. Every invariant linear functional on a
-    regular field is a multiple of the sum of its entries, so that map is "mean over each field, then a
-    plain ``nn.Linear(h_k, 1)``", which is also what escnn's Linear to the trivial representation spans;
-    writing it this way lets TD-MPC's zero initialization of the last layer apply exactly.
+    An equivariant MLP ``(z, a) -> [regular]*h_1 -> ... -> [regular]*h_k -> trivial`` with ELU after every
+    hidden layer. Every invariant linear functional on a regular field is a multiple of the sum of its
+    entries, so the last layer is "mean over each field, then a plain ``nn.Linear(h_k, 1)``"; it is built
+    as the backend's own linear map to the trivial representation, which lets the fourier backend pool
+    in its internal layout. TD-MPC's zero initialization of the last layer zeroes that map.
 
     With ``layer_norm_tanh`` (the Q head) the first hidden layer uses an equivariant LayerNorm + Tanh.
     """
@@ -155,21 +155,16 @@ class EqInvariantHead(nn.Module):
         hidden_fields = [int(h) for h in hidden_fields]
         if len(hidden_fields) < 1:
             raise ValueError("EqInvariantHead needs at least one hidden layer")
-        self.order = spaces.order
-        self.last_fields = hidden_fields[-1]
-        trunk_out = [spaces.regular] * self.last_fields
-        self.trunk = build_equivariant_mlp(backend, spaces.group, spaces.latent_act_repr(), hidden_fields[:-1],
-                                           trunk_out, first_layer_norm_tanh=layer_norm_tanh)
-        self.out = nn.Linear(self.last_fields, 1)
+        self.net = build_equivariant_mlp(backend, spaces.group, spaces.latent_act_repr(), hidden_fields,
+                                         spaces.group.trivial_representation, first_layer_norm_tanh=layer_norm_tanh)
         if zero_init:
-            nn.init.zeros_(self.out.weight)
-            nn.init.zeros_(self.out.bias)
+            with torch.no_grad():
+                for p in self.net.layers[-1].parameters():
+                    p.zero_()
 
     def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """(B, latent_dim), (B, act_dim) -> (B, 1), invariant under G."""
-        h = nn.functional.elu(self.trunk(torch.cat([z, a], dim=-1)))
-        pooled = h.reshape(*h.shape[:-1], self.last_fields, self.order).mean(dim=-1)
-        return self.out(pooled)
+        return self.net(torch.cat([z, a], dim=-1))
 
 
 class EqPolicy(nn.Module):

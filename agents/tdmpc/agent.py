@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from agents import runtime
 from agents.config import config_from_dict
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
@@ -82,8 +83,7 @@ class TDMPC:
             raise ValueError(f"config must be a {self.config_class.__name__}, got {type(config).__name__}")
         config.validate()
         self.config = config
-        if config.num_threads > 0:
-            torch.set_num_threads(config.num_threads)
+        runtime.configure(config.num_threads)
         self.device = torch.device(config.device)
         self.obs_dim, self.act_dim = check_spaces(env)
         self.env_spec_id = getattr(getattr(env, "spec", None), "id", None)

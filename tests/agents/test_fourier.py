@@ -146,12 +146,28 @@ def fourier_linear(G, in_rep, out_rep, in_fields=None, out_fields=None) -> Fouri
 
 
 @contextlib.contextmanager
+def private_escnn_bases():
+    """escnn caches the sampled bases of its Linear layers process-wide: modules built here get their own,
+    so that casting them (``.double()``) or building them in float64 cannot leak into other tests."""
+    from escnn.nn.modules.basismanager import basisexpansion_singleblock as escnn_bases
+
+    saved = dict(escnn_bases._stored_filters)
+    escnn_bases._stored_filters.clear()
+    try:
+        yield
+    finally:
+        escnn_bases._stored_filters.clear()
+        escnn_bases._stored_filters.update(saved)
+
+
+@contextlib.contextmanager
 def float64():
     """Build modules in float64 (their constant bases then keep full precision, for exact fits)."""
     old = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     try:
-        yield
+        with private_escnn_bases():
+            yield
     finally:
         torch.set_default_dtype(old)
 
@@ -270,7 +286,8 @@ def test_whole_network_equals_escnn_mlp_after_fitting(name):
 
     G, obs, act = setup(name)
     out = directsum([act, G.trivial_representation])
-    ref = EscnnMLP(G, obs, [2, 3], out, first_layer_norm_tanh=True)
+    with private_escnn_bases():  # it is cast to float64 below
+        ref = EscnnMLP(G, obs, [2, 3], out, first_layer_norm_tanh=True)
     with float64():
         net = FourierMLP(G, obs, [2, 3], out, first_layer_norm_tanh=True)
     assert sum(p.numel() for p in net.parameters()) == sum(p.numel() for p in ref.parameters())
