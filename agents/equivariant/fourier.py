@@ -331,6 +331,51 @@ class _IrrepBlocks(torch.autograd.Function):
         return (None, gw, gb, *gxs)
 
 
+class _LayerNormTanh(torch.autograd.Function):
+    """``tanh(LayerNorm(h))`` over the columns of an ``(|G| c, B)`` matrix, per-field affine, fused by hand.
+
+    Statistics over each column (one sample), weight and bias per field (shared over its |G| entries).
+    Composed from torch ops, forward and backward take ~17 passes over the activation; this takes 13
+    (the Q trunk of an icosahedral agent spent ~0.5 s per update here). ``FourierMLP._layer_norm_tanh``
+    has the composite version (used under ``torch.func`` transforms), and the tests compare both.
+    """
+
+    @staticmethod
+    def forward(ctx, h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, eps: float) -> torch.Tensor:
+        n, batch = h.shape
+        c = weight.numel()
+        mean = h.sum(0).div_(n)
+        var = torch.square(h).sum(0).div_(n).sub_(mean.square()).clamp_min_(0.0)
+        rstd = var.add_(eps).rsqrt_()
+        scale = weight[:, None] * rstd
+        shift = bias[:, None] - scale * mean
+        y = torch.addcmul(shift, h.view(n // c, c, batch), scale).tanh_().view(n, batch)
+        ctx.save_for_backward(h, weight, mean, rstd, y)
+        return y
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gy: torch.Tensor):
+        h, weight, mean, rstd, y = ctx.saved_tensors
+        n, batch = h.shape
+        c = weight.numel()
+        shape = (n // c, c, batch)
+        gz = torch.ops.aten.tanh_backward(gy.contiguous(), y).view(shape)  # dL/d(pre-tanh)
+        xhat = torch.addcmul((-mean * rstd), h, rstd).view(shape)
+        s1 = gz.sum(0)  # (c, B): sums over each field's |G| entries
+        s2 = (gz * xhat).sum(0)
+        gw = s2.sum(1) if ctx.needs_input_grad[1] else None
+        gb = s1.sum(1) if ctx.needs_input_grad[2] else None
+        gh = None
+        if ctx.needs_input_grad[0]:
+            a = (weight[:, None] * s1).sum(0).div_(n)  # mean of dL/dxhat per sample
+            b = (weight[:, None] * s2).sum(0).div_(n)  # mean of dL/dxhat * xhat
+            gh = torch.mul(gz, weight[:, None] * rstd)
+            gh.addcmul_(xhat, -(rstd * b)).sub_(rstd * a)
+            gh = gh.view(n, batch)
+        return gh, gw, gb, None
+
+
 class FourierLinear(nn.Module):
     """G-equivariant linear map, computed in the irrep basis, with escnn ``nn.Linear``'s parameters.
 
@@ -574,6 +619,8 @@ class FourierMLP(nn.Module):
         # slower. E[h^2] - E[h]^2 is safe here: pre-activations are near zero-mean at TD-MPC's init scale.
         n = self.order * c
         h2 = h.reshape(n, batch)
+        if _is_plain(h2, self.norm_weight):
+            return _LayerNormTanh.apply(h2, self.norm_weight, self.norm_bias, 1e-5).reshape(self.order, c * batch)
         mean = h2.sum(0) / n
         var = (h2.square().sum(0) / n - mean.square()).clamp_min(0.0)
         scale = self.norm_weight[:, None] * torch.rsqrt(var + 1e-5)  # (c, B)
@@ -597,7 +644,7 @@ class FourierMLP(nn.Module):
             if i == 0 and self.norm_weight is not None:
                 hs = [self._layer_norm_tanh(h, self.hidden_fields[0], batch)]
             else:
-                hs = [F.elu(h)]
+                hs = [F.elu_(h)]  # in place: h is a fresh GEMM output that nothing else reads
         return self.layers[-1].join_output(hs)
 
     def expanded(self) -> list[tuple[torch.Tensor, torch.Tensor | None]]:

@@ -307,6 +307,31 @@ def test_whole_network_equals_escnn_mlp_after_fitting(name):
     torch.testing.assert_close(net.export()(x), net(x), atol=1e-12, rtol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["D4", "O", "I"])
+def test_fused_kernels_equal_composite_ops(name, monkeypatch):
+    """The hand-written forward/backward (irrep blocks into one buffer, LayerNorm + Tanh) equal the
+    composite torch ops used under torch.func, outputs and every gradient, in float64."""
+    import agents.equivariant.fourier as fourier_module
+
+    G, obs, act = setup(name)
+    with float64():  # regular hidden fields, a generic input and a mixed output (act + scalar)
+        net = FourierMLP(G, obs, [3, 2], directsum([act, G.trivial_representation]), first_layer_norm_tanh=True)
+    randomize(net, seed=5)
+    x = torch.randn(11, obs.size, dtype=torch.float64, requires_grad=True)
+    wrt = [x, *net.parameters()]
+
+    def run():
+        y = net(x)
+        return y, torch.autograd.grad((y * torch.arange(y.numel(), dtype=y.dtype).reshape(y.shape)).sum(), wrt)
+
+    y_fast, g_fast = run()
+    monkeypatch.setattr(fourier_module, "_is_plain", lambda *tensors: False)
+    y_ref, g_ref = run()
+    torch.testing.assert_close(y_fast, y_ref, atol=1e-12, rtol=1e-12)
+    for a, b in zip(g_fast, g_ref):
+        torch.testing.assert_close(a, b, atol=1e-10, rtol=1e-10)
+
+
 def test_vmap_over_stacked_parameters_matches_loop():
     G, obs, _ = setup("O")
     nets = [FourierMLP(G, obs, [2, 2], G.trivial_representation, first_layer_norm_tanh=True) for _ in range(3)]
