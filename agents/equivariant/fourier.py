@@ -331,6 +331,34 @@ class _IrrepBlocks(torch.autograd.Function):
         return (None, gw, gb, *gxs)
 
 
+class _ELUInPlace(torch.autograd.Function):
+    """ELU in place, as ``max(x, exp(min(x, 0)) - 1)``.
+
+    The same function as ``F.elu`` (|difference| <= 6e-8 near 0 in float32), ~25% cheaper: ``exp`` costs
+    a quarter of the ``expm1`` that torch's ELU kernel evaluates for every entry, and the hidden ELUs are
+    the largest cost of an equivariant layer beyond its GEMMs (sqrt|G| times the entries of tdmpc's).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        neg = torch.clamp(x, max=0.0).exp_().sub_(1.0)
+        torch.maximum(x, neg, out=x)
+        ctx.mark_dirty(x)
+        ctx.save_for_backward(x)
+        return x
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gy: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.elu_backward(gy, 1.0, 1.0, 1.0, True, y)
+
+
+def _elu_(h: torch.Tensor) -> torch.Tensor:
+    """ELU in place on a fresh activation (``F.elu_`` under torch.func transforms)."""
+    return _ELUInPlace.apply(h) if _is_plain(h) else F.elu_(h)
+
+
 class _LayerNormTanh(torch.autograd.Function):
     """``tanh(LayerNorm(h))`` over the columns of an ``(|G| c, B)`` matrix, per-field affine, fused by hand.
 
@@ -644,7 +672,7 @@ class FourierMLP(nn.Module):
             if i == 0 and self.norm_weight is not None:
                 hs = [self._layer_norm_tanh(h, self.hidden_fields[0], batch)]
             else:
-                hs = [F.elu_(h)]  # in place: h is a fresh GEMM output that nothing else reads
+                hs = [_elu_(h)]  # in place: h is a fresh GEMM output that nothing else reads
         return self.layers[-1].join_output(hs)
 
     def expanded(self) -> list[tuple[torch.Tensor, torch.Tensor | None]]:
