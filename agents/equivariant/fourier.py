@@ -20,14 +20,24 @@ innermost, ``(|G|, c, B)`` in the group basis. The isotypic basis is ordered
 Inputs and outputs that are direct sums (``escnn.group.directsum``, e.g. ``latent + action``) are
 cut into segments where their change of basis is block diagonal; runs of regular fields inside them
 (a latent of regular fields) use the cheap ``|G| x |G|`` transforms instead of a dense one.
-The first-layer LayerNorm (TD-MPC's Q trunk) takes per-column statistics with outer-dimension reductions.
+
+Three stages have hand-written forward and backward passes (``torch.autograd.Function``), because
+composing them from differentiable ops costs extra passes over the widest activations:
+
+* :class:`_IrrepBlocks`: every irrep block's GEMM writes into row ranges of one output buffer, and
+  the backward writes its gradients the same way (composed, ``split``/``cat`` copy every activation
+  four times);
+* :class:`_LayerNormTanh`: TD-MPC's Q-trunk LayerNorm + Tanh over the columns of ``(|G| c, B)``;
+* :class:`_ELUInPlace`: ELU as ``max(x, exp(min(x, 0)) - 1)``, ~25% cheaper than torch's kernel.
+
+Under ``torch.func`` transforms (vmap over stacked parameters) the same maps run as composite torch
+ops (``_is_plain`` decides); the tests check that both paths agree, gradients included.
 
 Micro-benchmark (plain ``53-512-512-50`` MLP vs the equal-parameter equivariant one, both backends)::
 
     python -m agents.equivariant.fourier --groups D4,D8,O,I [--threads 1] [--rounds 8]
 
-Per-irrep weights are cut out of one flat parameter with ``torch.split`` (slicing would make the
-backward zero-fill a full-size gradient per slice). escnn is used only at construction (group,
+Per-irrep weights are views into one flat parameter. escnn is used only at construction (group,
 irreps, changes of basis); the forward pass is plain torch, holds no cached state (so optimizer and
 EMA updates take effect immediately) and works under ``torch.func.vmap`` / ``functional_call`` over
 stacked parameters.

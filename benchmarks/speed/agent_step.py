@@ -5,7 +5,8 @@
 
 Everything runs in one process so that the ratios compare like with like. Each agent first collects
 random transitions (enough for a batch), then the planner runs at its full horizon (the horizon schedule
-is switched off) and the timings are medians over ``--steps`` calls after ``--warmup`` calls.
+is switched off). All variants of a preset are timed in interleaved rounds (one plan and one update
+each per round), and the timings are medians over ``--steps`` rounds after ``--warmup`` rounds.
 A variant that cannot be built (e.g. eq-tdmpc not installed yet, or a backend missing) is reported as
 unavailable with the reason, and the other rows still run.
 """
@@ -46,69 +47,91 @@ _DEFAULT_THREADS = 0  # torch's default thread count, read in main()
 _clock = time.perf_counter
 
 
-def _median_ms(fn: Any, steps: int, warmup: int) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(steps):
+class _Timed:
+    """One built agent ready to be timed: its planner call and its update."""
+
+    def __init__(self, env_id: str, algo: str, preset: str, threads: int, overrides: dict[str, Any]) -> None:
+        import agents
+        import gmdp_envs  # noqa: F401  (registers the envs)
+        from agents.config import resolve_config
+
+        cls = agents.agent_class(algo)
+        batch = resolve_config(cls.config_class, cls.PRESETS, preset, overrides).batch_size
+        # Seed the buffer with random actions only (no pretraining burst), and plan at the full horizon.
+        fill = max(batch // 4, 64)
+        settings = {"seed_steps": fill, "seed_updates": 1, "horizon_schedule_steps": 0, "std_schedule_steps": 0,
+                    **({"num_threads": threads} if threads > 0 else {}), **overrides}
+        self.env = gym.make(env_id)
+        self._set_threads(0)
+        self.agent = agents.make(algo, self.env, preset=preset, **settings)
+        self.agent.learn(self.env, fill * self.agent.config.action_repeat)
+        self.obs, _ = self.env.reset(seed=1)
+        self._prev = None
+        self.plan_s: list[float] = []
+        self.update_s: list[float] = []
+
+    @staticmethod
+    def _set_threads(n: int) -> None:
+        # torch's thread count is process-global: each agent runs with its own setting (or the default).
+        import torch
+
+        n = n if n > 0 else _DEFAULT_THREADS
+        if n > 0:
+            torch.set_num_threads(n)
+
+    def time_once(self, record: bool) -> None:
+        self._set_threads(self.agent.config.num_threads)
         t = _clock()
-        fn()
-        times.append(_clock() - t)
-    return 1e3 * statistics.median(times)
-
-
-def measure(env_id: str, algo: str, preset: str, steps: int, warmup: int, threads: int,
-            overrides: dict[str, Any]) -> tuple[float, float, dict[str, int]]:
-    """(plan ms, update ms, parameter counts) of one agent."""
-    import torch
-
-    import agents
-    import gmdp_envs  # noqa: F401  (registers the envs)
-    from agents.config import resolve_config
-
-    cls = agents.agent_class(algo)
-    batch = resolve_config(cls.config_class, cls.PRESETS, preset, overrides).batch_size
-    # Seed the buffer with random actions only (no pretraining burst), and plan at the full horizon.
-    fill = max(batch // 4, 64)
-    settings = {"seed_steps": fill, "seed_updates": 1, "horizon_schedule_steps": 0, "std_schedule_steps": 0,
-                **({"num_threads": threads} if threads > 0 else {}), **overrides}
-    env = gym.make(env_id)
-    # torch's thread count is process-global: give every agent the default unless its config sets one.
-    if _DEFAULT_THREADS > 0:
-        torch.set_num_threads(_DEFAULT_THREADS)
-    agent = agents.make(algo, env, preset=preset, **settings)
-    agent.learn(env, fill * agent.config.action_repeat)
-    obs, _ = env.reset(seed=1)
-    prev = [None]
-
-    def plan_once() -> None:
-        _, prev[0] = agent._plan(obs, False, prev[0], agent._gen)
-
-    plan_ms = _median_ms(plan_once, steps, warmup)
-    update_ms = _median_ms(agent.update, steps, warmup)
-    env.close()
-    return plan_ms, update_ms, agent.param_counts()
+        _, self._prev = self.agent._plan(self.obs, False, self._prev, self.agent._gen)
+        t_plan = _clock() - t
+        t = _clock()
+        self.agent.update()
+        t_update = _clock() - t
+        if record:
+            self.plan_s.append(t_plan)
+            self.update_s.append(t_update)
 
 
 def run(env_id: str, presets: list[str], groups: list[str], backends: list[str], steps: int, warmup: int,
         threads: int, extra: dict[str, str]) -> list[Row]:
-    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset."""
+    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset.
+
+    Per preset all variants are built first and then timed in interleaved rounds (one plan and one
+    update of each variant per round), so that a slow drift of the machine's speed (other tenants of a
+    shared CPU) affects every variant alike; the reported times are medians over the rounds after
+    ``warmup``.
+    """
     rows: list[Row] = []
     variants = [("tdmpc", "-", "-", {})] + [
         ("eq-tdmpc", g, b, {"group": g, "backend": b}) for g in groups for b in backends
     ]
     for preset in presets:
+        built: list[tuple[Row, _Timed]] = []
         for algo, group, backend, ov in variants:
             row = Row(preset, algo, group, backend)
+            rows.append(row)
             try:
-                row.plan_ms, row.update_ms, counts = measure(env_id, algo, preset, steps, warmup, threads,
-                                                             {**extra, **ov})
+                timed = _Timed(env_id, algo, preset, threads, {**extra, **ov})
+                counts = timed.agent.param_counts()
                 row.params = counts["total"]
                 row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
+                built.append((row, timed))
             except Exception as e:  # report and go on: one missing variant must not hide the others
                 row.error = f"{type(e).__name__}: {e}".splitlines()[0][:160]
-            rows.append(row)
-            print(_format_row(row, None), file=sys.stderr, flush=True)
+                print(_format_row(row, None), file=sys.stderr, flush=True)
+        for rnd in range(warmup + steps):
+            for row, timed in built:
+                try:
+                    timed.time_once(record=rnd >= warmup)
+                except Exception as e:
+                    row.error = row.error or f"{type(e).__name__}: {e}".splitlines()[0][:160]
+            print(f"{preset}: round {rnd + 1}/{warmup + steps} done", file=sys.stderr, flush=True)
+        for row, timed in built:
+            if not row.error:
+                row.plan_ms = 1e3 * statistics.median(timed.plan_s)
+                row.update_ms = 1e3 * statistics.median(timed.update_s)
+            timed.env.close()
+        built.clear()
     return rows
 
 
@@ -174,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
                args.threads, extra)
     threads = args.threads or "preset's"
     print(f"env {args.env}; torch {torch.__version__}, {threads} torch threads; {args.clock} clock; "
-          f"medians of {args.steps} calls")
+          f"medians of {args.steps} interleaved rounds after {args.warmup} warm-up rounds")
     print(table(rows))
     print("\nparameters per component:")
     for r in rows:

@@ -1,0 +1,31 @@
+"""The agent-step benchmark runs every variant, interleaved, and reports ratios against tdmpc."""
+
+from __future__ import annotations
+
+import re
+
+from benchmarks.speed import agent_step
+
+
+def test_agent_step_table_has_every_variant_and_ratio(capsys) -> None:
+    code = agent_step.main(["--env", "GMDP/PointMass2D-v0", "--presets", "smoke", "--groups", "D4",
+                            "--backends", "escnn,fourier", "--steps", "2", "--warmup", "1", "--threads", "1"])
+    assert code == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| smoke |")]
+    assert [r.split("|")[2:5] for r in rows] == [[" tdmpc ", " - ", " - "], [" eq-tdmpc ", " D4 ", " escnn "],
+                                                   [" eq-tdmpc ", " D4 ", " fourier "]]
+    ratios = [float(re.search(r"\| ([0-9.]+)x \|", r).group(1)) for r in rows]
+    assert ratios[0] == 1.0 and all(x > 0 for x in ratios)
+    # Parameter counts are reported and the two backends have the same ones.
+    params = [int(r.rstrip(" |").rsplit("|", 1)[1]) for r in rows]
+    assert params[1] == params[2] and params[0] > 0
+
+
+def test_unavailable_variant_is_reported_not_fatal(capsys) -> None:
+    # C4 has complex irreps: the fourier backend refuses it, the other rows still run.
+    code = agent_step.main(["--env", "GMDP/PointMass2D-v0", "--presets", "smoke", "--groups", "C4",
+                            "--backends", "fourier", "--steps", "1", "--warmup", "0", "--threads", "1"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "| smoke | tdmpc | - | - |" in out and "unavailable: ValueError" in out
