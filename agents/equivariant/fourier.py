@@ -219,89 +219,86 @@ def _is_plain(*tensors) -> bool:
 
 @dataclass(frozen=True)
 class _BlockLayout:
-    """Where each irrep block of a :class:`FourierLinear` lives, as row ranges of ``(rows, B)`` matrices.
+    """How a :class:`FourierLinear`'s irrep blocks cut its tensors (each cut is one ``split``).
 
-    ``blocks``: per weight block ``(o, i, d, n_out, n_in, w_start, in_row, out_row, first, bias_start)``:
-    the ``(n_out, n_in)`` matrix at ``weight[w_start:]`` maps rows ``in_row : in_row + d n_in`` of input
-    segment ``i`` (a ``(d, n_in, B)`` block) to rows ``out_row :`` of output segment ``o``; ``first`` marks
-    the first contribution to that output block, ``bias_start >= 0`` a trivial block with its bias.
-    ``fills``: output blocks without any input copy, ``(o, out_row, n, d, bias_start)`` (bias or zero).
+    The flat ``weight`` splits into ``w_sizes`` chunks, ``bias`` into ``bias_sizes`` (one chunk per
+    output segment), and the ``(rows, B)`` isotypic matrix of input segment ``i`` / output segment ``o``
+    into ``in_splits[i]`` / ``out_splits[o]`` row chunks, one per irrep (a ``(d, n, B)`` block).
+    ``blocks``: per weight chunk ``k``, ``(o, i, d, n_out, n_in, k, a, b, first, bias)``: weight chunk ``k``
+    (an ``(n_out, n_in)`` matrix) maps row chunk ``a`` of input ``i`` to row chunk ``b`` of output ``o``;
+    ``first`` marks the first contribution to that output chunk, ``bias`` that it adds bias chunk ``o``.
+    ``fills``: output chunks without any input copy, ``(o, b, bias)``: the bias alone, or zero.
     """
 
-    out_rows: tuple[int, ...]
+    w_sizes: tuple[int, ...]
+    bias_sizes: tuple[int, ...]
+    in_splits: tuple[tuple[int, ...], ...]
+    out_splits: tuple[tuple[int, ...], ...]
     blocks: tuple[tuple, ...]
     fills: tuple[tuple, ...]
-    bias_rows: tuple[tuple, ...]  # (o, out_row, n, bias_start) of every trivial block with a bias
-    n_bias: int
+
+    @property
+    def bias_chunks(self) -> tuple[tuple[int, int], ...]:
+        """``(o, b)`` of every output chunk that carries a bias."""
+        return tuple((blk[0], blk[7]) for blk in self.blocks if blk[9]) + tuple((o, b) for o, b, bias in self.fills
+                                                                              if bias)
 
     @staticmethod
     def build(layer: "FourierLinear", dims: dict) -> "_BlockLayout":
-        def offsets(segments, used_per):
-            rows = []
-            for seg, used in zip(segments, used_per):
-                off, at = 0, {}
-                for r in used:
-                    at[r] = off
-                    off += dims[r] * seg.counts[r]
-                rows.append((at, off))
-            return rows
+        def splits(segments, used_per):
+            return tuple(tuple(dims[r] * seg.counts[r] for r in used) for seg, used in zip(segments, used_per))
 
-        ins = offsets(layer.in_segments, layer._in_used)
-        outs = offsets(layer.out_segments, layer._out_used)
-        bias_at = np.cumsum([0] + layer._bias_sizes)
-        w_at = np.cumsum([0] + layer._w_sizes)
         blocks, seen = [], set()
         for k, (o, r, i, n_out, n_in) in enumerate(layer._blocks):
             first = (o, r) not in seen
             seen.add((o, r))
-            b0 = int(bias_at[o]) if r == layer._trivial and first else -1
-            blocks.append((o, i, dims[r], n_out, n_in, int(w_at[k]), ins[i][0][r], outs[o][0][r], first, b0))
-        fills = tuple((o, outs[o][0][r], seg.counts[r], dims[r], int(bias_at[o]) if r == layer._trivial else -1)
-                      for o, (seg, used) in enumerate(zip(layer.out_segments, layer._out_used))
-                      for r in used if (o, r) not in seen)
-        bias_rows = tuple((b[0], b[7], b[3], b[9]) for b in blocks if b[9] >= 0)
-        bias_rows += tuple((f[0], f[1], f[2], f[4]) for f in fills if f[4] >= 0)
-        return _BlockLayout(tuple(n for _, n in outs), tuple(blocks), fills, bias_rows, int(bias_at[-1]))
+            blocks.append((o, i, dims[r], n_out, n_in, k, layer._in_used[i].index(r), layer._out_used[o].index(r),
+                           first, r == layer._trivial and first))
+        fills = tuple((o, b, r == layer._trivial) for o, used in enumerate(layer._out_used)
+                      for b, r in enumerate(used) if (o, r) not in seen)
+        return _BlockLayout(tuple(layer._w_sizes), tuple(layer._bias_sizes), splits(layer.in_segments, layer._in_used),
+                            splits(layer.out_segments, layer._out_used), tuple(blocks), fills)
 
 
 class _IrrepBlocks(torch.autograd.Function):
     """The irrep-basis stage of :class:`FourierLinear`: every block GEMM writes into one output buffer.
 
-    Forward and backward write each block's result into row ranges of preallocated ``(rows, B)``
-    buffers (``out=`` / in-place accumulation), where composing differentiable ops would cut the input
-    with ``split``, join the outputs with ``cat`` and do the same again for the gradients: four extra
-    copies of every activation. :meth:`FourierLinear._blocks_composite` is the same map in plain ops
-    (used under ``torch.func`` transforms); the tests check that both agree, gradients included.
+    Forward and backward write each block's result into row chunks of preallocated ``(rows, B)``
+    buffers (``out=`` / in-place accumulation), where composing differentiable ops would join the
+    outputs with ``cat`` and the gradients of the inputs again with ``cat``: extra copies of every
+    activation. :meth:`FourierLinear._blocks_composite` is the same map in plain ops (used under
+    ``torch.func`` transforms); the tests check that both agree, gradients included.
     """
 
     @staticmethod
     def forward(ctx, layout: _BlockLayout, weight: torch.Tensor, bias: torch.Tensor | None,
                 *isos: torch.Tensor) -> tuple[torch.Tensor, ...]:
         batch = isos[0].shape[1]
-        outs = [isos[0].new_empty(rows, batch) for rows in layout.out_rows]
-        for o, i, d, n_out, n_in, w0, ri, ro, first, b0 in layout.blocks:
-            w = weight[w0:w0 + n_out * n_in].view(n_out, n_in)
-            xb = isos[i][ri:ri + d * n_in].view(d, n_in, batch)
-            yb = outs[o][ro:ro + d * n_out].view(d, n_out, batch)
-            if d == 1:
+        ws = weight.split(layout.w_sizes) if layout.w_sizes else ()
+        bs = bias.split(layout.bias_sizes) if bias is not None else ()
+        xs = [x.split(sp) for x, sp in zip(isos, layout.in_splits)]
+        outs = [isos[0].new_empty(sum(sp), batch) for sp in layout.out_splits]
+        ys = [y.split(sp) for y, sp in zip(outs, layout.out_splits)]
+        for o, i, d, n_out, n_in, k, a, b, first, with_bias in layout.blocks:
+            w, xb, yb = ws[k].view(n_out, n_in), xs[i][a], ys[o][b]
+            if d == 1:  # (n, B) chunks: a plain GEMM, the bias or the sum fused in
                 if not first:
-                    yb[0].addmm_(w, xb[0])
-                elif b0 >= 0:
-                    torch.addmm(bias[b0:b0 + n_out, None], w, xb[0], out=yb[0])
+                    yb.addmm_(w, xb)
+                elif with_bias:
+                    torch.addmm(bs[o].view(n_out, 1), w, xb, out=yb)
                 else:
-                    torch.mm(w, xb[0], out=yb[0])
+                    torch.mm(w, xb, out=yb)
             else:  # one batched GEMM over the d coordinates, the weight expanded with stride 0
-                we = w.expand(d, n_out, n_in)
+                we, xb, yb = w.expand(d, n_out, n_in), xb.view(d, n_in, batch), yb.view(d, n_out, batch)
                 if first:
                     torch.bmm(we, xb, out=yb)
                 else:
                     yb.baddbmm_(we, xb)
-        for o, ro, n, d, b0 in layout.fills:
-            yb = outs[o][ro:ro + d * n]
-            if b0 >= 0:
-                yb.copy_(bias[b0:b0 + n, None].expand(n, batch))
+        for o, b, with_bias in layout.fills:
+            if with_bias:
+                ys[o][b].copy_(bs[o].view(-1, 1).expand(-1, batch))
             else:
-                yb.zero_()
+                ys[o][b].zero_()
         ctx.layout = layout
         ctx.save_for_backward(weight, *isos)
         return tuple(outs)
@@ -313,31 +310,40 @@ class _IrrepBlocks(torch.autograd.Function):
         weight, *isos = ctx.saved_tensors
         need_w, need_b, need_x = ctx.needs_input_grad[1], ctx.needs_input_grad[2], ctx.needs_input_grad[3:]
         batch = isos[0].shape[1]
-        grads = [g.contiguous() for g in grads]
+        gs = [g.contiguous().split(sp) for g, sp in zip(grads, layout.out_splits)]
+        ws = weight.split(layout.w_sizes) if layout.w_sizes else ()
+        xs = [x.split(sp) for x, sp in zip(isos, layout.in_splits)]
         gw = torch.empty_like(weight) if need_w else None
+        gws = gw.split(layout.w_sizes) if need_w and layout.w_sizes else ()
         gxs = [torch.empty_like(x) if nx else None for x, nx in zip(isos, need_x)]
+        gxss = [gx.split(sp) if gx is not None else None for gx, sp in zip(gxs, layout.in_splits)]
         started = set()
-        for o, i, d, n_out, n_in, w0, ri, ro, first, b0 in layout.blocks:
-            g = grads[o][ro:ro + d * n_out].view(d, n_out, batch)
+        for o, i, d, n_out, n_in, k, a, b, first, with_bias in layout.blocks:
+            g = gs[o][b]
             if need_w:  # sum over the d coordinates of g_m x_m^T
-                xb = isos[i][ri:ri + d * n_in].view(d, n_in, batch)
-                gwb = gw[w0:w0 + n_out * n_in].view(n_out, n_in)
-                torch.mm(g[0], xb[0].t(), out=gwb)
-                for m in range(1, d):
-                    gwb.addmm_(g[m], xb[m].t())
-            if gxs[i] is not None:
-                wt = weight[w0:w0 + n_out * n_in].view(n_out, n_in).t().expand(d, n_in, n_out)
-                gxb = gxs[i][ri:ri + d * n_in].view(d, n_in, batch)
-                if (i, ri) in started:
-                    gxb.baddbmm_(wt, g)
+                gwb, xb = gws[k].view(n_out, n_in), xs[i][a]
+                if d == 1:
+                    torch.mm(g, xb.t(), out=gwb)
                 else:
-                    torch.bmm(wt, g, out=gxb)
-                    started.add((i, ri))
+                    g3, x3 = g.view(d, n_out, batch), xb.view(d, n_in, batch)
+                    torch.mm(g3[0], x3[0].t(), out=gwb)
+                    for m in range(1, d):
+                        gwb.addmm_(g3[m], x3[m].t())
+            if gxss[i] is not None:
+                wt, gxb = ws[k].view(n_out, n_in).t(), gxss[i][a]
+                if d > 1:
+                    wt, g, gxb = wt.expand(d, n_in, n_out), g.view(d, n_out, batch), gxb.view(d, n_in, batch)
+                if (i, a) in started:
+                    (gxb.addmm_ if d == 1 else gxb.baddbmm_)(wt, g)
+                else:
+                    (torch.mm if d == 1 else torch.bmm)(wt, g, out=gxb)
+                    started.add((i, a))
         gb = None
         if need_b:
-            gb = weight.new_zeros(layout.n_bias)
-            for o, ro, n, b0 in layout.bias_rows:
-                torch.sum(grads[o][ro:ro + n], dim=1, out=gb[b0:b0 + n])
+            gb = weight.new_zeros(sum(layout.bias_sizes))
+            gbs = gb.split(layout.bias_sizes)
+            for o, b in layout.bias_chunks:
+                torch.sum(gs[o][b], dim=1, out=gbs[o])
         return (None, gw, gb, *gxs)
 
 

@@ -36,6 +36,7 @@ class Row:
     params: int = 0
     components: str = ""
     error: str = ""
+    profile: str = ""
 
     @property
     def step_ms(self) -> float:
@@ -93,13 +94,13 @@ class _Timed:
 
 
 def run(env_id: str, presets: list[str], groups: list[str], backends: list[str], steps: int, warmup: int,
-        threads: int, extra: dict[str, str]) -> list[Row]:
+        threads: int, extra: dict[str, str], profile: bool = False) -> list[Row]:
     """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset.
 
     Per preset all variants are built first and then timed in interleaved rounds (one plan and one
     update of each variant per round), so that a slow drift of the machine's speed (other tenants of a
     shared CPU) affects every variant alike; the reported times are medians over the rounds after
-    ``warmup``.
+    ``warmup``. With ``profile``, one more plan + update per variant is timed operator by operator.
     """
     rows: list[Row] = []
     variants = [("tdmpc", "-", "-", {})] + [
@@ -127,6 +128,12 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                     row.error = row.error or f"{type(e).__name__}: {e}".splitlines()[0][:160]
             print(f"{preset}: round {rnd + 1}/{warmup + steps} done", file=sys.stderr, flush=True)
         for row, timed in built:
+            if profile and not row.error:
+                from benchmarks.speed.op_profile import OpTimes
+
+                with OpTimes() as ops:
+                    timed.time_once(record=False)
+                row.profile = ops.summary()
             if not row.error:
                 row.plan_ms = 1e3 * statistics.median(timed.plan_s)
                 row.update_ms = 1e3 * statistics.median(timed.update_s)
@@ -170,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="wall: elapsed time; cpu: this process's CPU time (all threads summed; with "
                         "--threads 1 it approximates an idle machine's single-core time on a busy one)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every agent")
+    p.add_argument("--profile", action="store_true",
+                   help="also time one plan + update per variant operator by operator (CPU ms per kind of op)")
     args = p.parse_args(argv)
     import agents
     import gmdp_envs
@@ -194,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     _clock = _CLOCKS[args.clock]
     _DEFAULT_THREADS = torch.get_num_threads()
     rows = run(args.env, presets, _csv(args.groups), _csv(args.backends), args.steps, args.warmup,
-               args.threads, extra)
+               args.threads, extra, args.profile)
     threads = args.threads or "preset's"
     print(f"env {args.env}; torch {torch.__version__}, {threads} torch threads; {args.clock} clock; "
           f"medians of {args.steps} interleaved rounds after {args.warmup} warm-up rounds")
@@ -203,6 +212,11 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         if not r.error:
             print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {r.components}")
+    if args.profile:
+        print("\nCPU time of one plan + update by operator:")
+        for r in rows:
+            if r.profile:
+                print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {r.profile}")
     return 0
 
 
