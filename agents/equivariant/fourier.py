@@ -28,8 +28,7 @@ composing them from differentiable ops costs extra passes over the widest activa
   the backward writes its gradients the same way (composed, ``split``/``cat`` copy every activation
   four times);
 * :class:`_LayerNormTanh`: TD-MPC's Q-trunk LayerNorm + Tanh over the columns of ``(|G| c, B)``;
-* :class:`_ELU`: the hidden ELU, ``torch.compile``'d (~3x cheaper than torch's eager kernel; eager
-  ops where compilation is unavailable).
+* :class:`_ELUInPlace`: ELU as ``max(x, exp(min(x, 0)) - 1)``, ~25% cheaper than torch's kernel.
 
 Under ``torch.func`` transforms (vmap over stacked parameters) the same maps run as composite torch
 ops (``_is_plain`` decides); the tests check that both paths agree, gradients included.
@@ -51,8 +50,6 @@ escnn backend.
 from __future__ import annotations
 
 import math
-import os
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -350,47 +347,21 @@ class _IrrepBlocks(torch.autograd.Function):
         return (None, gw, gb, *gxs)
 
 
-_ELU_KERNEL: dict = {"fn": None, "tried": False}
+class _ELUInPlace(torch.autograd.Function):
+    """ELU in place, as ``max(x, exp(min(x, 0)) - 1)``.
 
-
-def _compiled_elu():
-    """``torch.compile``'d ``F.elu`` (one fused pass, ~3x cheaper than the eager kernel on our CPUs), or
-    ``None`` where compilation is unavailable (no C++ compiler, or ``GMDP_COMPILE=0``): then eager ops."""
-    if not _ELU_KERNEL["tried"]:
-        _ELU_KERNEL["tried"] = True
-        if os.environ.get("GMDP_COMPILE", "1").strip().lower() not in ("0", "false", "no", "off"):
-            try:
-                fn = torch.compile(F.elu, dynamic=True)
-                probe = torch.linspace(-3.0, 3.0, 64).reshape(8, 8)
-                if not torch.allclose(fn(probe), F.elu(probe), atol=1e-6):  # compiles now, and checks
-                    raise RuntimeError("compiled ELU disagrees with F.elu")
-                _ELU_KERNEL["fn"] = fn
-            except Exception as e:  # any backend failure: the eager path is the same function
-                warnings.warn(f"torch.compile is unavailable for the fourier backend's ELU ({type(e).__name__}: "
-                              f"{str(e).splitlines()[0][:120] if str(e) else ''}); using eager ops", stacklevel=2)
-    return _ELU_KERNEL["fn"]
-
-
-class _ELU(torch.autograd.Function):
-    """The hidden ELU: compiled (see :func:`_compiled_elu`), else in place as ``max(x, exp(min(x, 0)) - 1)``.
-
-    The hidden ELUs are the largest cost of an equivariant layer beyond its GEMMs (sqrt|G| times the
-    entries of tdmpc's). torch's eager kernel evaluates ``expm1`` for every entry; the compiled kernel is
-    ~3x cheaper, the eager fallback (|difference to F.elu| <= 6e-8 in float32) ~25% cheaper. The backward
-    is torch's own, from the output.
+    The same function as ``F.elu`` (|difference| <= 6e-8 near 0 in float32), ~25% cheaper: ``exp`` costs
+    a quarter of the ``expm1`` that torch's ELU kernel evaluates for every entry, and the hidden ELUs are
+    the largest cost of an equivariant layer beyond its GEMMs (sqrt|G| times the entries of tdmpc's).
     """
 
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        kernel = _compiled_elu() if x.device.type == "cpu" else None
-        if kernel is not None:
-            y = kernel(x)
-        else:
-            neg = torch.clamp(x, max=0.0).exp_().sub_(1.0)
-            y = torch.maximum(x, neg, out=x)
-            ctx.mark_dirty(x)
-        ctx.save_for_backward(y)
-        return y
+        neg = torch.clamp(x, max=0.0).exp_().sub_(1.0)
+        torch.maximum(x, neg, out=x)
+        ctx.mark_dirty(x)
+        ctx.save_for_backward(x)
+        return x
 
     @staticmethod
     @once_differentiable
@@ -400,8 +371,8 @@ class _ELU(torch.autograd.Function):
 
 
 def _elu_(h: torch.Tensor) -> torch.Tensor:
-    """ELU of a fresh activation, possibly in place (``F.elu_`` under torch.func transforms)."""
-    return _ELU.apply(h) if _is_plain(h) else F.elu_(h)
+    """ELU in place on a fresh activation (``F.elu_`` under torch.func transforms)."""
+    return _ELUInPlace.apply(h) if _is_plain(h) else F.elu_(h)
 
 
 class _LayerNormTanh(torch.autograd.Function):
@@ -690,7 +661,6 @@ class FourierMLP(nn.Module):
         # In the (|G| c, B) layout a sample is a column: reductions over the outer dimension and one
         # broadcast addcmul are each one vectorized pass, where var_mean/batch_norm over it are 10-30x
         # slower. E[h^2] - E[h]^2 is safe here: pre-activations are near zero-mean at TD-MPC's init scale.
-        # _LayerNormTanh computes the same with a hand-written backward; this composite serves torch.func.
         n = self.order * c
         h2 = h.reshape(n, batch)
         if _is_plain(h2, self.norm_weight):

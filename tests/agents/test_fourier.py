@@ -307,18 +307,11 @@ def test_whole_network_equals_escnn_mlp_after_fitting(name):
     torch.testing.assert_close(net.export()(x), net(x), atol=1e-12, rtol=1e-12)
 
 
-@pytest.mark.parametrize("elu", ["compiled", "eager"])
 @pytest.mark.parametrize("name", ["D4", "O", "I"])
-def test_fused_kernels_equal_composite_ops(name, elu, monkeypatch):
-    """The hand-written forward/backward (irrep blocks into one buffer, LayerNorm + Tanh, the ELU either
-    compiled or in eager ops) equal the composite torch ops used under torch.func, outputs and every
-    gradient, in float64."""
+def test_fused_kernels_equal_composite_ops(name, monkeypatch):
+    """The hand-written forward/backward (irrep blocks into one buffer, LayerNorm + Tanh) equal the
+    composite torch ops used under torch.func, outputs and every gradient, in float64."""
     import agents.equivariant.fourier as fourier_module
-
-    if elu == "eager":
-        monkeypatch.setattr(fourier_module, "_ELU_KERNEL", {"fn": None, "tried": True})
-    elif fourier_module._compiled_elu() is None:
-        pytest.skip("torch.compile is unavailable here")
 
     G, obs, act = setup(name)
     with float64():  # regular hidden fields, a generic input and a mixed output (act + scalar)
