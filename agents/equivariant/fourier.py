@@ -661,6 +661,7 @@ class FourierMLP(nn.Module):
         # In the (|G| c, B) layout a sample is a column: reductions over the outer dimension and one
         # broadcast addcmul are each one vectorized pass, where var_mean/batch_norm over it are 10-30x
         # slower. E[h^2] - E[h]^2 is safe here: pre-activations are near zero-mean at TD-MPC's init scale.
+        # _LayerNormTanh computes the same with a hand-written backward; this composite serves torch.func.
         n = self.order * c
         h2 = h.reshape(n, batch)
         if _is_plain(h2, self.norm_weight):
