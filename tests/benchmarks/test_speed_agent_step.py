@@ -9,7 +9,8 @@ from benchmarks.speed import agent_step
 
 def test_agent_step_table_has_every_variant_and_ratio(capsys) -> None:
     code = agent_step.main(["--env", "GMDP/PointMass2D-v0", "--presets", "smoke", "--groups", "D4",
-                            "--backends", "escnn,fourier", "--steps", "2", "--warmup", "1", "--threads", "1"])
+                            "--backends", "escnn,fourier", "--steps", "2", "--warmup", "1", "--threads", "1",
+                            "--profile"])
     assert code == 0
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| smoke |")]
@@ -20,6 +21,16 @@ def test_agent_step_table_has_every_variant_and_ratio(capsys) -> None:
     # Parameter counts are reported and the two backends have the same ones.
     params = [int(r.rstrip(" |").rsplit("|", 1)[1]) for r in rows]
     assert params[1] == params[2] and params[0] > 0
+    # --profile: one line per variant with the time per kind of operator; every variant runs GEMMs.
+    prof = out.split("CPU time of one plan + update by operator:")[1].strip().splitlines()
+    assert len(prof) == 3 and all(re.search(r"total \d+ ms: .*matmul \d+", line) for line in prof)
+
+
+def test_operator_kinds() -> None:
+    from benchmarks.speed.op_profile import kind_of
+
+    assert [kind_of(op) for op in ("mm", "addmm_", "elu", "exp_", "view", "cat", "sum", "addcmul")] == [
+        "matmul", "matmul", "activation", "activation", "view", "copy", "reduction", "elementwise"]
 
 
 def test_unavailable_variant_is_reported_not_fatal(capsys) -> None:
