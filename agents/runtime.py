@@ -3,16 +3,17 @@
 Why the allocator: glibc's malloc serves large blocks with ``mmap`` and returns freed heap memory to the
 kernel, so every multi-megabyte activation of a training step is page-faulted in again, 4 KiB at a time.
 At TD-MPC's ``paper`` size (batches of 512-3072 rows) that made elementwise ops and small-K GEMMs
-several times slower than the memory traffic they need. :func:`keep_freed_memory` makes the process keep its freed
-heap (like PyTorch's GPU caching allocator does), at the cost of holding its peak memory. It is
-applied by every agent (tdmpc, eq-tdmpc, sac) so that comparisons in one process stay like-for-like;
-set ``GMDP_KEEP_FREED_MEMORY=0`` to leave the allocator alone. It is a no-op where glibc is absent.
+several times slower than the memory traffic they need. :func:`keep_freed_memory` makes the process
+keep its freed heap (like PyTorch's GPU caching allocator does), at the cost of holding its peak memory.
+It is applied by every agent (tdmpc, eq-tdmpc, sac) so that comparisons in one process stay
+like-for-like; set ``GMDP_KEEP_FREED_MEMORY=0`` to leave the allocator alone. It is a no-op where glibc
+is absent.
 
 Why denormals are flushed: late in an update, gradients of tiny magnitude (< 1.2e-38) reach MKL's GEMMs,
 which then run microcode assists and slow down many-fold. Together, the two settings took an
 icosahedral eq-tdmpc update at preset ``paper`` from 10.0 s to 3.5 s (``python -m
-benchmarks.speed.agent_step``, before and after this module was added). Flushing denormals to zero changes results only below float32's normal
-range, as on GPUs.
+benchmarks.speed.agent_step``, before and after this module was added). Flushing denormals to zero
+changes results only below float32's normal range, as on GPUs.
 """
 
 from __future__ import annotations

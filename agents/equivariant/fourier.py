@@ -454,7 +454,6 @@ class FourierLinear(nn.Module):
         self._trivial = trivial if has_bias else None
         # Input segments: the irreps that reach the output; split sizes of their isotypic rows.
         self._in_used = [[r for r in s.irreps if r in out_irreps] for s in self.in_segments]
-        self._in_split = [[dims[r] * s.counts[r] for r in used] for s, used in zip(self.in_segments, self._in_used)]
         # Output segments: irreps with weights and/or the bias.
         self._out_used = [[r for r in s.irreps if r in in_irreps or r == self._trivial] for s in self.out_segments]
         total_in = {r: sum(s.counts.get(r, 0) for s in self.in_segments) for r in order_ids}
@@ -545,7 +544,8 @@ class FourierLinear(nn.Module):
         """:class:`_IrrepBlocks` in differentiable, vmappable torch ops (split, GEMMs, cat)."""
         blocks = []
         for i, iso in enumerate(isos):
-            parts = torch.split(iso, self._in_split[i], dim=0) if self._in_split[i] else ()
+            sizes = self._layout.in_splits[i]
+            parts = torch.split(iso, sizes, dim=0) if sizes else ()
             blocks.append({r: p.reshape(self._dims[r], -1, batch) for r, p in zip(self._in_used[i], parts)})
         weights = torch.split(self.weight, self._w_sizes) if self._w_sizes else ()
         biases = torch.split(self.bias, self._bias_sizes) if self.bias is not None else None

@@ -122,6 +122,8 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                 print(_format_row(row, None), file=sys.stderr, flush=True)
         for rnd in range(warmup + steps):
             for row, timed in built:
+                if row.error:  # failed in an earlier round: not timed again
+                    continue
                 try:
                     timed.time_once(record=rnd >= warmup)
                 except Exception as e:

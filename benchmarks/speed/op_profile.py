@@ -13,7 +13,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 __all__ = ["OpTimes", "KINDS"]
 
-# Operator name prefixes (aten overload packet names) per kind, checked in order.
+# aten operator names (overload packets, trailing ``_`` of in-place variants ignored) per kind.
 KINDS = {
     "matmul": ("mm", "bmm", "addmm", "baddbmm", "matmul", "linear", "addmv", "mv"),
     "activation": ("elu", "elu_backward", "exp", "clamp", "clamp_max", "clamp_min", "maximum", "tanh",
