@@ -379,21 +379,26 @@ class _LayerNormTanh(torch.autograd.Function):
     """``tanh(LayerNorm(h))`` over the columns of an ``(|G| c, B)`` matrix, per-field affine, fused by hand.
 
     Statistics over each column (one sample), weight and bias per field (shared over its |G| entries).
-    Composed from torch ops, forward and backward take ~17 passes over the activation; this takes 13
-    (the Q trunk of an icosahedral agent spent ~0.5 s per update here). ``FourierMLP._layer_norm_tanh``
-    has the composite version (used under ``torch.func`` transforms), and the tests compare both.
+    Composed from torch ops, forward and backward take ~17 passes over the activation; this takes 10.
+    Column sums are GEMMs with a ones row (one streaming pass, ~2.5x faster than ``sum(0)`` over the
+    outer dimension), and the backward is written in ``h`` rather than the normalized ``xhat`` so that
+    ``xhat`` is never materialized. ``FourierMLP._layer_norm_tanh`` has the composite version (used
+    under ``torch.func`` transforms), and the tests compare both.
     """
 
     @staticmethod
     def forward(ctx, h: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, eps: float) -> torch.Tensor:
         n, batch = h.shape
         c = weight.numel()
-        mean = h.sum(0).div_(n)
-        var = torch.square(h).sum(0).div_(n).sub_(mean.square()).clamp_min_(0.0)
+        shape = (n // c, c, batch)
+        ones = h.new_ones(1, n)
+        y = torch.mul(h, h)  # h^2 now, the output below (same buffer)
+        mean = torch.mm(ones, h).div_(n)[0]
+        var = torch.mm(ones, y).div_(n)[0].sub_(mean.square()).clamp_min_(0.0)
         rstd = var.add_(eps).rsqrt_()
         scale = weight[:, None] * rstd
         shift = bias[:, None] - scale * mean
-        y = torch.addcmul(shift, h.view(n // c, c, batch), scale).tanh_().view(n, batch)
+        torch.addcmul(shift, h.view(shape), scale, out=y.view(shape)).tanh_()
         ctx.save_for_backward(h, weight, mean, rstd, y)
         return y
 
@@ -403,20 +408,24 @@ class _LayerNormTanh(torch.autograd.Function):
         h, weight, mean, rstd, y = ctx.saved_tensors
         n, batch = h.shape
         c = weight.numel()
-        shape = (n // c, c, batch)
-        gz = torch.ops.aten.tanh_backward(gy.contiguous(), y).view(shape)  # dL/d(pre-tanh)
-        xhat = torch.addcmul((-mean * rstd), h, rstd).view(shape)
-        s1 = gz.sum(0)  # (c, B): sums over each field's |G| entries
-        s2 = (gz * xhat).sum(0)
-        gw = s2.sum(1) if ctx.needs_input_grad[1] else None
+        g = n // c
+        shape = (g, c, batch)
+        gz = torch.ops.aten.tanh_backward(gy.contiguous(), y)  # dL/d(pre-tanh)
+        ones = h.new_ones(1, g)
+        s1 = torch.mm(ones, gz.view(g, c * batch)).view(c, batch)  # per field and sample: sum of gz
+        gh = torch.mul(gz, h)
+        s2 = torch.mm(ones, gh.view(g, c * batch)).view(c, batch)  # ... of gz * h
+        sx = s2.sub_(mean * s1).mul_(rstd)  # ... of gz * xhat
+        gw = sx.sum(1) if ctx.needs_input_grad[1] else None
         gb = s1.sum(1) if ctx.needs_input_grad[2] else None
-        gh = None
-        if ctx.needs_input_grad[0]:
-            a = (weight[:, None] * s1).sum(0).div_(n)  # mean of dL/dxhat per sample
-            b = (weight[:, None] * s2).sum(0).div_(n)  # mean of dL/dxhat * xhat
-            gh = torch.mul(gz, weight[:, None] * rstd)
-            gh.addcmul_(xhat, -(rstd * b)).sub_(rstd * a)
-            gh = gh.view(n, batch)
+        if not ctx.needs_input_grad[0]:
+            return None, gw, gb, None
+        # dL/dh = rstd (w gz - mean(w gz) - xhat mean(w gz xhat)), with xhat = (h - mean) rstd.
+        a = torch.mv(s1.t(), weight).div_(n)
+        b = torch.mv(sx.t(), weight).div_(n)
+        const = rstd * (rstd * b * mean - a)
+        torch.addcmul(const, gz.view(shape), weight[:, None] * rstd, out=gh.view(shape))
+        gh.view(shape).addcmul_(h.view(shape), -(rstd * rstd * b))
         return gh, gw, gb, None
 
 
