@@ -19,6 +19,23 @@ _TRUE = {"1", "true", "yes", "on", "y", "t"}
 _FALSE = {"0", "false", "no", "off", "n", "f"}
 
 
+@dataclasses.dataclass
+class RunConfig:
+    """The fields every agent's config starts with: the preset that built it, the seed, where torch runs."""
+
+    preset: str = "paper"
+    seed: int = 0
+    device: str = "cpu"
+    num_threads: int = 0  # torch.set_num_threads; 0 leaves torch's default alone
+
+    def validate(self) -> None:
+        """Raise ValueError for a negative thread count or a device torch cannot name."""
+        if self.num_threads < 0:
+            raise ValueError(f"num_threads must be >= 0, got {self.num_threads}")
+        if self.device != "cpu" and not self.device.startswith("cuda"):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+
+
 def field_names(config_cls: type) -> list[str]:
     """Names of all fields of a config dataclass, in declaration order."""
     if not dataclasses.is_dataclass(config_cls):

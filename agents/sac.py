@@ -23,20 +23,16 @@ import numpy as np
 import torch
 
 from agents import runtime
-from agents.config import config_from_dict
+from agents.config import RunConfig, config_from_dict
 from agents.tdmpc.agent import _atomic_torch_save, check_spaces, max_episode_steps
 
 CHECKPOINT_FORMAT = 1
 
 
 @dataclass
-class SACConfig:
+class SACConfig(RunConfig):
     """SB3 SAC's hyperparameters (defaults: SB3's own); every field can be overridden by name."""
 
-    preset: str = "paper"
-    seed: int = 0
-    device: str = "cpu"
-    num_threads: int = 0  # torch.set_num_threads; 0 leaves torch's default alone
     action_repeat: int = 1  # SAC acts every environment step (recorded; only 1 is supported)
     learning_rate: float = 3e-4
     buffer_size: int = 1_000_000
@@ -53,12 +49,13 @@ class SACConfig:
 
     def validate(self) -> None:
         """Raise ValueError for values SB3 cannot run with."""
+        super().validate()
         if self.action_repeat != 1:
             raise ValueError(f"action_repeat must be 1 for sac, got {self.action_repeat}")
         for name in ["buffer_size", "batch_size", "train_freq"]:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ["learning_starts", "num_threads", "log_every"]:
+        for name in ["learning_starts", "log_every"]:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         self.hidden_sizes()

@@ -10,15 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from agents.config import RunConfig
+
 
 @dataclass
-class TDMPCConfig:
+class TDMPCConfig(RunConfig):
     """Every field can be overridden by name (``agents.make("tdmpc", env, batch_size=256)``)."""
 
-    preset: str = "paper"
-    seed: int = 0
-    device: str = "cpu"
-    num_threads: int = 0  # torch.set_num_threads; 0 leaves torch's default alone
     # environment interaction
     action_repeat: int = 4
     seed_steps: int = 5000  # agent steps of uniform random actions before planning
@@ -62,6 +60,7 @@ class TDMPCConfig:
 
     def validate(self) -> None:
         """Raise ValueError for values the algorithm cannot run with."""
+        super().validate()
         positive = ["action_repeat", "iterations", "num_samples", "num_elites", "horizon", "batch_size",
                     "max_buffer_size", "enc_dim", "mlp_dim", "latent_dim", "update_freq",
                     "horizon_schedule_init"]
@@ -71,7 +70,7 @@ class TDMPCConfig:
         if self.num_elites > self.num_samples + int(self.mixture_coef * self.num_samples):
             raise ValueError(f"num_elites ({self.num_elites}) must be <= the number of candidates "
                              f"num_samples + mixture_coef*num_samples")
-        for name in ["seed_steps", "num_threads", "log_every", "std_schedule_steps", "horizon_schedule_steps"]:
+        for name in ["seed_steps", "log_every", "std_schedule_steps", "horizon_schedule_steps"]:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ["discount", "rho", "tau", "mixture_coef", "momentum"]:
@@ -81,8 +80,6 @@ class TDMPCConfig:
             raise ValueError(f"max_buffer_size must be >= 2*horizon, got {self.max_buffer_size}")
         if not 0.0 < self.min_std <= self.max_std:
             raise ValueError(f"need 0 < min_std <= max_std, got {self.min_std}, {self.max_std}")
-        if self.device != "cpu" and not self.device.startswith("cuda"):
-            raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
 
 
 #: Presets as overrides of the published defaults.
