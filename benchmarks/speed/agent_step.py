@@ -6,7 +6,9 @@
 Everything runs in one process so that the ratios compare like with like. Each agent first collects
 random transitions (enough for a batch), then the planner runs at its full horizon (the horizon schedule
 is switched off). All variants of a preset are timed in interleaved rounds (one plan and one update
-each per round), and the timings are medians over ``--steps`` rounds after ``--warmup`` rounds.
+each per round), and the timings are medians over ``--steps`` rounds after ``--warmup`` rounds. The
+ratio to tdmpc is the median of the per-round ratios (each variant's step over tdmpc's step in the same
+round), printed with their range over the rounds: how far the load of a shared machine moves it.
 A variant that cannot be built (e.g. eq-tdmpc not installed yet, or a backend missing) is reported as
 unavailable with the reason, and the other rows still run.
 """
@@ -17,7 +19,7 @@ import argparse
 import statistics
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -37,6 +39,7 @@ class Row:
     components: str = ""
     error: str = ""
     profile: str = ""
+    ratios: list[float] = field(default_factory=list)  # per round: step / tdmpc's step in that round
 
     @property
     def step_ms(self) -> float:
@@ -119,7 +122,7 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                 built.append((row, timed))
             except Exception as e:  # report and go on: one missing variant must not hide the others
                 row.error = f"{type(e).__name__}: {e}".splitlines()[0][:160]
-                print(_format_row(row, None), file=sys.stderr, flush=True)
+                print(_format_row(row), file=sys.stderr, flush=True)
         for rnd in range(warmup + steps):
             for row, timed in built:
                 if row.error:  # failed in an earlier round: not timed again
@@ -140,24 +143,32 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                 row.plan_ms = 1e3 * statistics.median(timed.plan_s)
                 row.update_ms = 1e3 * statistics.median(timed.update_s)
             timed.env.close()
+        base = built[0][1] if built and built[0][0].algo == "tdmpc" and not built[0][0].error else None
+        if base is not None:
+            base_steps = [p + u for p, u in zip(base.plan_s, base.update_s)]
+            for row, timed in built:
+                if not row.error:
+                    row.ratios = [(p + u) / b for p, u, b in zip(timed.plan_s, timed.update_s, base_steps)]
         built.clear()
     return rows
 
 
-def _format_row(r: Row, base: Row | None) -> str:
+def _format_row(r: Row) -> str:
     if r.error:
-        return f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | unavailable: {r.error} |||||"
-    ratio = r.step_ms / base.step_ms if base is not None and not base.error else float("nan")
+        return f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | unavailable: {r.error} ||||||"
+    if r.ratios:
+        ratio, spread = f"{statistics.median(r.ratios):.2f}x", f"{min(r.ratios):.2f}-{max(r.ratios):.2f}x"
+    else:  # tdmpc itself was unavailable
+        ratio = spread = "-"
     return (f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | {r.plan_ms:.1f} | {r.update_ms:.1f} | "
-            f"{r.step_ms:.1f} | {ratio:.2f}x | {r.params} |")
+            f"{r.step_ms:.1f} | {ratio} | {spread} | {r.params} |")
 
 
 def table(rows: list[Row]) -> str:
-    """Markdown table; the ratio is step time over tdmpc's step time at the same preset."""
-    out = ["| preset | algo | group | backend | plan ms | update ms | step ms | / tdmpc | params |",
-           "|---|---|---|---|---|---|---|---|---|"]
-    base = {r.preset: r for r in rows if r.algo == "tdmpc"}
-    out += [_format_row(r, base.get(r.preset)) for r in rows]
+    """Markdown table; the ratio is the median per-round step time over tdmpc's at the same preset."""
+    out = ["| preset | algo | group | backend | plan ms | update ms | step ms | / tdmpc | per-round range | params |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    out += [_format_row(r) for r in rows]
     return "\n".join(out)
 
 

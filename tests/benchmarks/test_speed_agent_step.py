@@ -18,6 +18,9 @@ def test_agent_step_table_has_every_variant_and_ratio(capsys) -> None:
                                                    [" eq-tdmpc ", " D4 ", " fourier "]]
     ratios = [float(re.search(r"\| ([0-9.]+)x \|", r).group(1)) for r in rows]
     assert ratios[0] == 1.0 and all(x > 0 for x in ratios)
+    # The per-round range brackets the median ratio; tdmpc against itself is exactly 1 in every round.
+    ranges = [tuple(map(float, re.search(r"\| ([0-9.]+)-([0-9.]+)x \|", r).groups())) for r in rows]
+    assert ranges[0] == (1.0, 1.0) and all(lo <= x <= hi for (lo, hi), x in zip(ranges, ratios))
     # Parameter counts are reported and the two backends have the same ones.
     params = [int(r.rstrip(" |").rsplit("|", 1)[1]) for r in rows]
     assert params[1] == params[2] and params[0] > 0
