@@ -121,7 +121,7 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                 row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
                 built.append((row, timed))
             except Exception as e:  # report and go on: one missing variant must not hide the others
-                row.error = f"{type(e).__name__}: {e}".splitlines()[0][:160]
+                row.error = _error_text(e)
                 print(_format_row(row), file=sys.stderr, flush=True)
         for rnd in range(warmup + steps):
             for row, timed in built:
@@ -130,7 +130,7 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                 try:
                     timed.time_once(record=rnd >= warmup)
                 except Exception as e:
-                    row.error = row.error or f"{type(e).__name__}: {e}".splitlines()[0][:160]
+                    row.error = _error_text(e)
             print(f"{preset}: round {rnd + 1}/{warmup + steps} done", file=sys.stderr, flush=True)
         for row, timed in built:
             if profile and not row.error:
@@ -151,6 +151,11 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                     row.ratios = [(p + u) / b for p, u, b in zip(timed.plan_s, timed.update_s, base_steps)]
         built.clear()
     return rows
+
+
+def _error_text(e: Exception) -> str:
+    """The one-line reason a variant is reported unavailable."""
+    return f"{type(e).__name__}: {e}".splitlines()[0][:160]
 
 
 def _format_row(r: Row) -> str:
