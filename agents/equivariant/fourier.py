@@ -228,6 +228,7 @@ class _BlockLayout:
     (an ``(n_out, n_in)`` matrix) maps row chunk ``a`` of input ``i`` to row chunk ``b`` of output ``o``;
     ``first`` marks the first contribution to that output chunk, ``bias`` that it adds bias chunk ``o``.
     ``fills``: output chunks without any input copy, ``(o, b, bias)``: the bias alone, or zero.
+    ``bias_chunks``: ``(o, b)`` of every output chunk that carries a bias (where the backward sums it).
     """
 
     w_sizes: tuple[int, ...]
@@ -236,12 +237,7 @@ class _BlockLayout:
     out_splits: tuple[tuple[int, ...], ...]
     blocks: tuple[tuple, ...]
     fills: tuple[tuple, ...]
-
-    @property
-    def bias_chunks(self) -> tuple[tuple[int, int], ...]:
-        """``(o, b)`` of every output chunk that carries a bias."""
-        return tuple((blk[0], blk[7]) for blk in self.blocks if blk[9]) + tuple((o, b) for o, b, bias in self.fills
-                                                                              if bias)
+    bias_chunks: tuple[tuple[int, int], ...]
 
     @staticmethod
     def build(layer: "FourierLinear", dims: dict) -> "_BlockLayout":
@@ -256,8 +252,10 @@ class _BlockLayout:
                            first, r == layer._trivial and first))
         fills = tuple((o, b, r == layer._trivial) for o, used in enumerate(layer._out_used)
                       for b, r in enumerate(used) if (o, r) not in seen)
+        bias_chunks = (tuple((blk[0], blk[7]) for blk in blocks if blk[9])
+                       + tuple((o, b) for o, b, bias in fills if bias))
         return _BlockLayout(tuple(layer._w_sizes), tuple(layer._bias_sizes), splits(layer.in_segments, layer._in_used),
-                            splits(layer.out_segments, layer._out_used), tuple(blocks), fills)
+                            splits(layer.out_segments, layer._out_used), tuple(blocks), fills, bias_chunks)
 
 
 class _IrrepBlocks(torch.autograd.Function):
