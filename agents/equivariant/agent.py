@@ -5,9 +5,10 @@
 - ``_build_components``: equivariant encoder and latent dynamics on regular-representation latent fields,
   invariant reward and twin Q, equivariant policy mean (see :mod:`agents.equivariant.networks`); any of
   them can be switched back to a plain TD-MPC network (``eq_encoder=False``, ...) for ablations;
-- ``_build_action_geometry``: a :class:`~agents.tdmpc.action_space.FieldGeometry` (isotropic std per vector
-  field; radial squash/clamp unless G acts on the actions by signed permutations), so that the planner's
-  sampling distribution transforms with rho_A;
+- ``_build_action_geometry``: TD-MPC's own per-coordinate geometry where G acts on the actions by signed
+  permutations (which it already commutes with, so the planner is exactly TD-MPC's), else a
+  :class:`~agents.tdmpc.action_space.FieldGeometry` (radial squash/clamp, isotropic std per vector field),
+  so that the planner's sampling distribution transforms with rho_A;
 - ``_act_transforms``: with ``g_augment``, every planning candidate is also evaluated transformed by each
   group element.
 
@@ -27,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.tdmpc.action_space import ActionGeometry, FieldGeometry
+from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, build_components
@@ -212,10 +213,15 @@ class EqTDMPC(TDMPC):
 
     # ----------------------------------------------------------------- seams
     def _build_action_geometry(self) -> ActionGeometry:
-        """FieldGeometry: radial squash/clamp unless G acts on the actions by signed permutations."""
+        """TD-MPC's BoxGeometry where rho_A is a signed permutation for every element, else FieldGeometry.
+
+        A per-coordinate std, tanh and clamp commute with signed permutations, so there the planner stays
+        identical to TD-MPC's and a comparison measures the networks only.
+        """
         eq = self._setup_equivariance()
-        radial = not all(_is_signed_permutation(m) for m in eq["rho_act"])
-        return FieldGeometry(self.symmetry.act_fields, radial=radial)
+        if all(_is_signed_permutation(m) for m in eq["rho_act"]):
+            return BoxGeometry(self.act_dim)
+        return FieldGeometry(self.symmetry.act_fields)
 
     def component_plan(self) -> dict[str, dict[str, Any]]:
         """Per component: whether it is equivariant, its hidden regular fields, and both parameter counts.

@@ -70,14 +70,13 @@ class BoxGeometry:
 class FieldGeometry:
     """Per-field geometry for actions made of (pseudo)scalar and (pseudo)vector fields.
 
-    ``radial=True``: squash ``x * tanh(|x|) / |x|`` and clamp ``a / max(1, |a|)`` with ``|.|`` the norm
-    of each vector field (for a 1-entry field this is tanh and [-1, 1] clamping), which commute with any
-    orthogonal transformation of the field. ``radial=False``: per-coordinate tanh and clamp, which commute
-    with signed permutations only (enough for, e.g., D4 acting on a square box of actions).
-    In both cases the std is isotropic: one value per vector field (the root of its mean variance).
+    Squash ``x * tanh(|x|) / |x|`` and clamp ``a / max(1, |a|)`` with ``|.|`` the norm of each vector field
+    (for a 1-entry field this is tanh and [-1, 1] clamping), and one isotropic std per vector field (the
+    root of its mean variance): all three commute with any orthogonal transformation of the field. Meant
+    for groups whose rho_A is not a signed permutation (where it is, ``BoxGeometry`` already commutes).
     """
 
-    def __init__(self, act_fields: Sequence[Any], radial: bool = True) -> None:
+    def __init__(self, act_fields: Sequence[Any]) -> None:
         fields = sorted(act_fields, key=lambda f: f.start)
         if not fields:
             raise ValueError("act_fields must not be empty")
@@ -89,7 +88,6 @@ class FieldGeometry:
                 raise ValueError(f"act_fields must cover 0..act_dim consecutively; field {f.name!r} is at {f.start}:{f.stop}")
             pos = f.stop
         self.act_dim = pos
-        self.radial = bool(radial)
         self.fields = tuple(fields)
         # (act_dim, act_dim) block matrices: `ones` sums within each field, `mean` averages within it.
         ones = torch.zeros(pos, pos)
@@ -103,14 +101,10 @@ class FieldGeometry:
         return ((x * x) @ self._ones.to(x)).add(1e-12).sqrt()
 
     def squash(self, x: Tensor) -> Tensor:
-        if not self.radial:
-            return torch.tanh(x)
         n = self._field_norm(x)
         return x * (torch.tanh(n) / n)
 
     def clip(self, x: Tensor, bound: float) -> Tensor:
-        if not self.radial:
-            return x.clamp(-bound, bound)
         n = self._field_norm(x)
         return x * torch.clamp(bound / n, max=1.0)
 
@@ -122,4 +116,4 @@ class FieldGeometry:
 
     def __repr__(self) -> str:
         kinds = ",".join(f"{f.name}:{f.kind}" for f in self.fields)
-        return f"FieldGeometry([{kinds}], radial={self.radial})"
+        return f"FieldGeometry([{kinds}])"

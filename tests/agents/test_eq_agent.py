@@ -19,13 +19,17 @@ pytest.importorskip("escnn")
 from agents.equivariant.agent import EqTDMPC  # noqa: E402
 from agents.equivariant.escnn_mlp import EscnnMLP  # noqa: E402
 from agents.equivariant.fourier import FourierMLP  # noqa: E402
-from agents.tdmpc.action_space import FieldGeometry  # noqa: E402
+from agents.tdmpc.action_space import BoxGeometry, FieldGeometry  # noqa: E402
 from agents.tdmpc.planner import PlanNoise, num_pi_trajs, plan  # noqa: E402
 
-ENV_2D, ENV_3D = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0"
+ENV_2D, ENV_3D, ENV_REACHER = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0", "GMDP/Reacher-easy-v0"
+# rho_A is a signed permutation for D4 and O on the point masses and for every group on the reacher
+# (TD-MPC's box geometry), and not for D8 on PointMass2D or I (field geometry): both planners are covered.
 CASES = [(ENV_2D, "D4", "escnn"), (ENV_2D, "D8", "escnn"), (ENV_3D, "O", "escnn"), (ENV_3D, "I", "escnn"),
-         (ENV_2D, "D8", "fourier"), (ENV_3D, "I", "fourier")]
-IDS = [f"{g}-{b}" for _, g, b in CASES]
+         (ENV_2D, "D8", "fourier"), (ENV_3D, "O", "fourier"), (ENV_3D, "I", "fourier"),
+         (ENV_REACHER, "D8", "fourier")]
+SIGNED_PERMUTATION = {(ENV_2D, "D4"), (ENV_3D, "O"), (ENV_REACHER, "D8")}
+IDS = [f"{e.split('/')[1].split('-v')[0]}-{g}-{b}" for e, g, b in CASES]
 # Tiny networks and planner: the properties tested do not depend on size.
 TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=3,
             mixture_coef=0.25, batch_size=16, seed_steps=10, seed_updates=2, std_schedule_steps=50,
@@ -47,9 +51,9 @@ def _perturb(agent, scale: float = 0.3) -> None:
     agent.model.eval()
 
 
-def _plan(agent, obs, noise, prev_mean=None, eval_mode=True):
+def _plan(agent, obs, noise, prev_mean=None, eval_mode=True, std_floor=0.1):
     c = agent.config
-    return plan(agent.model, obs, noise, horizon=c.horizon, std_floor=0.1, iterations=c.iterations,
+    return plan(agent.model, obs, noise, horizon=c.horizon, std_floor=std_floor, iterations=c.iterations,
                 num_samples=c.num_samples, num_elites=c.num_elites, num_pi=num_pi_trajs(c.mixture_coef, c.num_samples),
                 temperature=c.temperature, momentum=c.momentum, min_std=c.min_std, max_std=c.max_std,
                 discount=c.discount, noise_clip=c.noise_clip, prev_mean=prev_mean, eval_mode=eval_mode,
@@ -70,40 +74,59 @@ def tiny_agent(request):
     agent = _make(env, group, backend=backend)
     _perturb(agent)
     obs, _ = env.reset(seed=3)
+    agent.signed_permutation = (env_id, group) in SIGNED_PERMUTATION
     yield agent, torch.as_tensor(obs, dtype=torch.float32) * 3.0
     env.close()
 
 
 def test_planner_equivariant_every_element(tiny_agent):
-    """plan(rho_S(g) s, rho_A(g) noise) == rho_A(g) plan(s, noise), eval mode and with exploration noise."""
+    """plan(rho_S(g) s, rho_A(g) noise) == rho_A(g) plan(s, noise), eval mode and with exploration noise.
+
+    Per-coordinate std (TD-MPC's, signed permutations): the std is permuted, |rho_A(g)| std. Isotropic std
+    per field (the other groups): the std is invariant.
+    """
     agent, obs = tiny_agent
+    geometry = BoxGeometry if agent.signed_permutation else FieldGeometry
+    assert type(agent.geometry) is geometry
     rho_obs, rho_act, _ = agent.group_matrices()
     prev = torch.randn(agent.config.horizon, agent.act_dim) * 0.3
     for seed, eval_mode, prev_mean in [(0, True, None), (1, False, prev)]:
         noise = _noise(agent, seed)
-        ref = _plan(agent, obs, noise, prev_mean, eval_mode)
-        assert ref.action.abs().max() > 1e-2
+        ref = _plan(agent, obs, noise, prev_mean, eval_mode, std_floor=1e-3)  # low floor: the std varies
+        assert ref.action.abs().max() > 1e-2 and ref.std.std() > 1e-3
         worst = 0.0
         for S, A in zip(rho_obs, rho_act):
             S, A = torch.as_tensor(S, dtype=torch.float32), torch.as_tensor(A, dtype=torch.float32)
             out = _plan(agent, obs @ S.T, noise.map_actions(A), None if prev_mean is None else prev_mean @ A.T,
-                        eval_mode)
+                        eval_mode, std_floor=1e-3)
+            std = ref.std @ A.abs().T if agent.signed_permutation else ref.std
             worst = max(worst, (out.action - A @ ref.action).abs().max().item(),
                         (out.mean - ref.mean @ A.T).abs().max().item(),
-                        (out.std - ref.std).abs().max().item())  # isotropic std: invariant
+                        (out.std - std).abs().max().item())
         print(f"{agent.config.group}: planner worst equivariance error {worst:.2e} over {len(rho_act)} elements")
         assert worst < 1e-4
 
 
 def test_planner_check_has_teeth(tiny_agent):
-    """Transforming the state but not the noise changes the plan: the test above is not vacuous."""
+    """Transforming the state but not the noise changes the plan: the test above is not vacuous.
+
+    Where the std is per coordinate, an element that permutes coordinates also permutes it: expecting an
+    invariant std there would fail.
+    """
     agent, obs = tiny_agent
     rho_obs, rho_act, _ = agent.group_matrices()
     noise = _noise(agent, 0)
     ref = _plan(agent, obs, noise)
-    S, A = (torch.as_tensor(m[1], dtype=torch.float32) for m in (rho_obs, rho_act))
+    k = next(i for i, m in enumerate(rho_act) if not np.allclose(m, np.eye(agent.act_dim)))  # acts on actions
+    S, A = (torch.as_tensor(m[k], dtype=torch.float32) for m in (rho_obs, rho_act))
     out = _plan(agent, obs @ S.T, noise)
     assert (out.action - A @ ref.action).abs().max() > 1e-3
+    swaps = [i for i, m in enumerate(rho_act) if not np.allclose(np.abs(m), np.eye(agent.act_dim))]
+    if agent.signed_permutation and swaps:
+        S, A = (torch.as_tensor(m[swaps[0]], dtype=torch.float32) for m in (rho_obs, rho_act))
+        ref = _plan(agent, obs, noise, std_floor=1e-3)
+        out = _plan(agent, obs @ S.T, noise.map_actions(A), std_floor=1e-3)
+        assert (out.std - ref.std).abs().max() > 1e-3
 
 
 def test_policy_prior_equivariant_every_element(tiny_agent):
@@ -148,7 +171,7 @@ def test_built_counts_match_plan_and_are_printed(capsys):
         assert counts[key] == p["eq_tdmpc"]
         assert abs(counts[key] - p["tdmpc"]) / p["tdmpc"] < 0.10
         assert f"tdmpc {p['tdmpc']:>9,d}" in out
-    assert isinstance(agent.geometry, FieldGeometry) and not agent.geometry.radial  # D4 permutes the box
+    assert isinstance(agent.geometry, BoxGeometry)  # D4 permutes the box: TD-MPC's own planner geometry
     assert agent.config.group == "D4"
 
 
@@ -263,12 +286,12 @@ def test_group_validation_and_geometry():
         _make(env2, "D4", backend="cuda")
     with pytest.warns(UserWarning, match="approximately"):
         a8 = agents.make("eq-tdmpc", env2, preset="smoke", group="D8", **TINY)
-    assert a8.geometry.radial  # 45-degree rotations are not signed permutations: radial squash/clamp
+    assert isinstance(a8.geometry, FieldGeometry)  # 45-degree rotations are not signed permutations
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # exact groups do not warn
         a_i = agents.make("eq-tdmpc", env3, preset="smoke", group="I", **TINY)
         a_auto = agents.make("eq-tdmpc", env2, preset="smoke", **TINY)
-    assert a_i.geometry.radial and a_auto.config.group == "D4"
+    assert isinstance(a_i.geometry, FieldGeometry) and a_auto.config.group == "D4"
 
 
 def test_ablation_plain_components():

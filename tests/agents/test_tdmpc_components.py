@@ -73,7 +73,7 @@ def test_box_geometry_is_tdmpc_per_coordinate() -> None:
 
 def test_field_geometry_commutes_with_rotations() -> None:
     # A 3-vector force followed by a pseudoscalar.
-    geo = FieldGeometry([F("f", "vector", 0, 3), F("s", "pseudoscalar", 3, 4)], radial=True)
+    geo = FieldGeometry([F("f", "vector", 0, 3), F("s", "pseudoscalar", 3, 4)])
     R = torch.block_diag(random_rotation(3, 0), torch.tensor([[-1.0]]))
     x = 3 * torch.randn(64, 4, generator=torch.Generator().manual_seed(0))
     for op in (geo.squash, geo.clamp, lambda v: geo.clip(v, 0.3)):

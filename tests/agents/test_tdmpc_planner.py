@@ -122,7 +122,7 @@ def test_planner_commutes_with_a_symmetry_of_the_model() -> None:
     torch.manual_seed(0)
     comps = {"encoder": Odd(OBS, 8), "dynamics": Odd(8 + ACT, 8), "reward": Even(8 + ACT, 1),
              "q1": Even(8 + ACT, 1), "q2": Even(8 + ACT, 1), "pi": Odd(8, ACT)}
-    for geo in (BoxGeometry(ACT), FieldGeometry([SimpleNamespace(name="u", kind="vector", start=0, stop=ACT)], radial=True)):
+    for geo in (BoxGeometry(ACT), FieldGeometry([SimpleNamespace(name="u", kind="vector", start=0, stop=ACT)])):
         m = TOLD(comps, geo).eval()
         obs, noise = torch.randn(OBS), draw(8)
         rho = -torch.eye(ACT)
