@@ -8,7 +8,8 @@
 
 Agent classes are imported lazily so that ``import agents`` stays cheap (no escnn / SB3 import).
 Every agent class provides ``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict),
-``__init__(env, config)`` and ``_from_checkpoint(ckpt, env)``.
+``__init__(env, config)``, ``_from_checkpoint(ckpt, env)``, and the layout of its checkpoint:
+``CHECKPOINT_FORMAT`` (an int, bumped when the layout changes) and ``CHECKPOINT_ENTRIES`` (entry -> type).
 """
 
 from __future__ import annotations
@@ -71,13 +72,29 @@ def make(name: str, env: gym.Env, preset: str = "cpu", seed: int = 0, **override
 
 
 def load(path: str | Path, env: gym.Env) -> Any:
-    """Load an agent saved with ``agent.save(path)``; training continues exactly where it stopped."""
-    import torch
+    """Load an agent saved with ``agent.save(path)``; training continues exactly where it stopped.
 
-    ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-    if not isinstance(ckpt, dict) or "algo" not in ckpt:
-        raise ValueError(f"{path}: not an agent checkpoint (no 'algo' entry)")
-    return agent_class(ckpt["algo"])._from_checkpoint(ckpt, env)
+    Loading runs no code from the file (see ``agents.checkpoint``). Raises FileNotFoundError for a missing
+    file and ``agents.checkpoint.CheckpointError`` (a ValueError, one line naming the file) for a file that
+    is unreadable, holds anything but tensors and plain data, or is not a checkpoint of the current layout.
+    """
+    from agents.checkpoint import CheckpointError, check_layout, read
+
+    ckpt = read(path)
+    algo = ckpt.get("algo")
+    if algo not in _REGISTRY:
+        raise CheckpointError(f"{path}: not an agent checkpoint (its 'algo' entry is {algo!r}; "
+                              f"allowed: {', '.join(ALGOS)})")
+    cls = agent_class(algo)
+    check_layout(ckpt, path, algo, cls.CHECKPOINT_FORMAT, cls.CHECKPOINT_ENTRIES)
+    try:
+        return cls._from_checkpoint(ckpt, env)
+    except CheckpointError:
+        raise
+    except Exception as e:  # entries of the right kinds that do not fit together (or the env)
+        what = " ".join(str(e).split())[:300]
+        raise CheckpointError(f"{path}: cannot restore the {algo} agent from it ({type(e).__name__}: "
+                              f"{what})") from e
 
 
 __all__ = ["ALGOS", "PRESETS", "make", "load", "config_fields", "agent_class", "algo_name"]

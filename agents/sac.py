@@ -9,7 +9,6 @@ that chunks, other agents and evaluation do not disturb each other and resuming 
 from __future__ import annotations
 
 import dataclasses
-import io
 import random
 import time
 import weakref
@@ -22,11 +21,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from agents import runtime
+from agents import checkpoint, runtime
 from agents.config import RunConfig, config_from_dict
-from agents.tdmpc.agent import _atomic_torch_save, check_spaces, max_episode_steps
+from agents.tdmpc.agent import check_spaces, max_episode_steps
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 1: SB3's model zip and replay-buffer pickle (refused: reading them runs pickle)
+# The arrays of SB3's ReplayBuffer (and of its subclasses); the first len(buffer) rows are saved.
+_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
 @dataclass
@@ -119,13 +120,53 @@ def _set_global_rng_state(state: dict[str, Any]) -> None:
     random.setstate((r[1], tuple(r[0]), r[2]))
 
 
+def _buffer_state(buf: Any) -> dict[str, Any]:
+    """An SB3 replay buffer's filled rows and position, as tensors and plain data."""
+    n = buf.size()
+    state: dict[str, Any] = {"pos": int(buf.pos), "full": bool(buf.full)}
+    for name in _BUFFER_ARRAYS:
+        state[name] = torch.from_numpy(np.array(getattr(buf, name)[:n]))
+    return state
+
+
+def _load_buffer_state(buf: Any, state: dict[str, Any]) -> None:
+    """Fill an empty SB3 replay buffer of the same config from :func:`_buffer_state`, checking every array."""
+    _check_names("replay_buffer", state, ["pos", "full", *_BUFFER_ARRAYS])
+    pos, full = state["pos"], state["full"]
+    if type(pos) is not int or type(full) is not bool or not 0 <= pos < buf.buffer_size:
+        raise ValueError(f"entry 'replay_buffer': pos={pos!r}, full={full!r} do not fit a buffer of "
+                         f"{buf.buffer_size} rows")
+    n = buf.buffer_size if full else pos
+    for name in _BUFFER_ARRAYS:
+        target, saved = getattr(buf, name), state[name]
+        want = (n, *target.shape[1:])
+        if type(saved) is not torch.Tensor or tuple(saved.shape) != want or saved.numpy().dtype != target.dtype:
+            got = (f"{saved.dtype} {tuple(saved.shape)}" if type(saved) is torch.Tensor
+                   else type(saved).__name__)
+            raise ValueError(f"entry 'replay_buffer.{name}' is {got}, expected {target.dtype} {want}")
+        target[:n] = saved.numpy()
+    buf.pos, buf.full = pos, full
+
+
+def _check_names(entry: str, got: Any, expected: Any) -> None:
+    if not isinstance(got, dict) or set(got) != set(expected):
+        have = sorted(got) if isinstance(got, dict) else type(got).__name__
+        raise ValueError(f"entry '{entry}' holds {have}, expected {sorted(expected)}")
+
+
 class SAC:
     """SB3 SAC with ``learn`` / ``act`` / ``evaluate`` / ``save`` / ``agents.load``."""
 
     config_class: ClassVar[type] = SACConfig
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = SAC_PRESETS
+    CHECKPOINT_FORMAT: ClassVar[int] = CHECKPOINT_FORMAT
+    # The entries of a checkpoint (see ``save``) and their types, checked before any of them is used.
+    CHECKPOINT_ENTRIES: ClassVar[dict[str, Any]] = {
+        "algo": str, "format": int, "config": dict, "sb3_state_dicts": dict, "sb3_tensors": dict,
+        "counters": dict, "replay_buffer": dict, "episode": dict, "rng": dict, "action_space_rng": dict,
+    }
 
-    def __init__(self, env: gym.Env, config: SACConfig, _build: bool = True) -> None:
+    def __init__(self, env: gym.Env, config: SACConfig) -> None:
         if not isinstance(config, SACConfig):
             raise ValueError(f"config must be a SACConfig, got {type(config).__name__}")
         config.validate()
@@ -136,16 +177,13 @@ class SAC:
         self._env_ref: Any = None
         self._needs_restore = False
         self._episode: dict[str, Any] = {"obs": None, "rewards": [], "env_rng_state": None}
-        self.model: Any = None
         caller = _global_rng_state()
         try:
-            if _build:
-                self.model = self._new_model(env)
+            self.model = self._new_model(env)
             self._rng = _global_rng_state()  # the model's RNG stream (SB3 seeded the globals)
         finally:
             _set_global_rng_state(caller)
-        if _build:
-            self._env_ref = weakref.ref(env)
+        self._env_ref = weakref.ref(env)
 
     def _new_model(self, env: gym.Env) -> Any:
         from stable_baselines3 import SAC as SB3SAC
@@ -277,42 +315,53 @@ class SAC:
         return counts
 
     def save(self, path: str | Path) -> None:
-        """Save model, optimizers, replay buffer, running episode and RNG states atomically."""
+        """Save networks, optimizers, entropy coefficient, counters, replay buffer, running episode and RNG
+        states atomically, as tensors and plain data (loading rebuilds the SB3 model and fills them in)."""
         import agents
 
-        model_io, buffer_io = io.BytesIO(), io.BytesIO()
-        self.model.save(model_io)
-        self.model.save_replay_buffer(buffer_io)
-        as_tensor = (lambda b: torch.frombuffer(bytearray(b.getvalue()), dtype=torch.uint8))
-        space_rng = self.model.action_space.np_random.bit_generator.state
-        _atomic_torch_save({
+        from stable_baselines3.common.save_util import recursive_getattr
+
+        m = self.model
+        _, variables = m._get_torch_save_params()  # SB3's split: state dicts, and bare tensors (log_ent_coef)
+        checkpoint.write({
             "algo": agents.algo_name(type(self)), "format": CHECKPOINT_FORMAT,
-            "config": dataclasses.asdict(self.config), "sb3_model": as_tensor(model_io),
-            "sb3_replay_buffer": as_tensor(buffer_io), "episode": self._episode, "rng": self._rng,
-            "action_space_rng": space_rng,
+            "config": dataclasses.asdict(self.config),
+            "sb3_state_dicts": m.get_parameters(),
+            "sb3_tensors": {name: recursive_getattr(m, name).detach().clone() for name in variables},
+            "counters": {"num_timesteps": int(m.num_timesteps), "n_updates": int(m._n_updates),
+                         "episode_num": int(m._episode_num)},
+            "replay_buffer": _buffer_state(m.replay_buffer),
+            "episode": self._episode, "rng": self._rng,
+            "action_space_rng": m.action_space.np_random.bit_generator.state,
         }, path)
 
     @classmethod
     def _from_checkpoint(cls, ckpt: dict[str, Any], env: gym.Env) -> SAC:
-        """Rebuild an agent from a checkpoint dict (used by ``agents.load``)."""
-        from stable_baselines3 import SAC as SB3SAC
+        """Rebuild an agent from a checkpoint dict whose layout ``agents.load`` has checked: a new SB3 model
+        from the config and ``env``, filled in with the saved tensors (no SB3 zip or pickle is read)."""
+        from stable_baselines3.common.save_util import recursive_getattr
 
-        if ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint format {ckpt.get('format')!r} is not {CHECKPOINT_FORMAT}")
-        agent = cls(env, config_from_dict(SACConfig, ckpt["config"]), _build=False)
-        caller = _global_rng_state()
-        try:
-            model = SB3SAC.load(io.BytesIO(ckpt["sb3_model"].numpy().tobytes()), env=env,
-                                device=agent.config.device, force_reset=False)
-            model.load_replay_buffer(io.BytesIO(ckpt["sb3_replay_buffer"].numpy().tobytes()))
-        finally:
-            _set_global_rng_state(caller)
-        model.action_space.np_random.bit_generator.state = ckpt["action_space_rng"]
-        agent.model = model
+        agent = cls(env, config_from_dict(SACConfig, ckpt["config"]))
+        m = agent.model
+        names, variables = m._get_torch_save_params()
+        _check_names("sb3_state_dicts", ckpt["sb3_state_dicts"], names)
+        _check_names("sb3_tensors", ckpt["sb3_tensors"], variables)
+        m.set_parameters(ckpt["sb3_state_dicts"], exact_match=True, device=m.device)
+        with torch.no_grad():
+            for name in variables:
+                target, saved = recursive_getattr(m, name), ckpt["sb3_tensors"][name]
+                if saved.shape != target.shape:
+                    raise ValueError(f"entry 'sb3_tensors.{name}' has shape {tuple(saved.shape)}, "
+                                     f"expected {tuple(target.shape)}")
+                target.copy_(saved)  # in place: the entropy optimizer holds this very tensor
+        cnt = ckpt["counters"]
+        m.num_timesteps, m._n_updates = int(cnt["num_timesteps"]), int(cnt["n_updates"])
+        m._episode_num = int(cnt["episode_num"])
+        _load_buffer_state(m.replay_buffer, ckpt["replay_buffer"])
+        m.action_space.np_random.bit_generator.state = ckpt["action_space_rng"]
         agent._episode = ckpt["episode"]
         agent._rng = ckpt["rng"]
-        agent._needs_restore = True
-        agent._env_ref = weakref.ref(env)
+        agent._needs_restore = True  # the next learn() restores the saved episode into its env
         return agent
 
     def __repr__(self) -> str:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import os
 import time
 import weakref
 from collections.abc import Callable
@@ -29,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents import runtime
+from agents import checkpoint, runtime
 from agents.config import config_from_dict
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
@@ -59,24 +58,18 @@ def max_episode_steps(env: gym.Env) -> int:
     return int(n) if n else 1000
 
 
-def _atomic_torch_save(obj: Any, path: str | Path) -> None:
-    """Write ``obj`` with torch.save to a temporary file next to ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 class TDMPC:
     """TD-MPC with the interface of ``agents.make`` (learn / act / evaluate / save / load)."""
 
     config_class: ClassVar[type] = TDMPCConfig
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = TDMPC_PRESETS
+    CHECKPOINT_FORMAT: ClassVar[int] = CHECKPOINT_FORMAT
+    # The entries of a checkpoint (see ``_state``) and their types, checked before any of them is used.
+    CHECKPOINT_ENTRIES: ClassVar[dict[str, Any]] = {
+        "algo": str, "format": int, "config": dict, "env_id": (str, type(None)), "model": dict,
+        "model_target": dict, "optim": dict, "pi_optim": dict, "buffer": dict, "counters": dict,
+        "episode": dict, "rng": dict,
+    }
 
     def __init__(self, env: gym.Env, config: TDMPCConfig) -> None:
         if not isinstance(config, self.config_class):
@@ -448,12 +441,11 @@ class TDMPC:
         }
 
     def save(self, path: str | Path) -> None:
-        """Save the complete training state atomically (state_dicts and tensors only)."""
-        _atomic_torch_save(self._state(), path)
+        """Save the complete training state atomically (tensors and plain data only)."""
+        checkpoint.write(self._state(), path)
 
     def _load_state(self, ckpt: dict[str, Any]) -> None:
-        if ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint format {ckpt.get('format')!r} is not {CHECKPOINT_FORMAT}")
+        """Fill in a checkpoint whose layout ``agents.load`` has checked."""
         self.model.load_state_dict(ckpt["model"])
         self.model_target.load_state_dict(ckpt["model_target"])
         self.model_target.train()

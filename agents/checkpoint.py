@@ -1,0 +1,226 @@
+"""Agent checkpoint files: what they may hold, writing them atomically, reading them without running code.
+
+A checkpoint is a dict written with ``torch.save`` that holds only tensors and plain data (str, int, float,
+bool, None, and lists, tuples and dicts of those). It is read with ``torch.load(weights_only=True)``, whose
+restricted unpickler builds nothing but tensors and plain containers; anything else is refused with a
+one-line :class:`CheckpointError` that names the file and the entry, before any of it is used. The layout
+(entries and their types, format version) is declared by each agent class and checked here too.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import pickletools
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["CheckpointError", "write", "read", "check_layout"]
+
+_PLAIN = (str, int, float, bool, type(None))
+ALLOWED = "tensors, numbers, strings, bools, None, and lists, tuples and dicts of those"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be used: unreadable, refused, or of another layout (one-line message)."""
+
+
+def _first_bad(obj: Any, where: str) -> tuple[str, str] | None:
+    """(entry path, what it is) of the first value that is not a tensor or plain data, else None."""
+    if type(obj) is torch.Tensor or type(obj) in _PLAIN:  # exact types: np.float64 is a float, but not plain
+        return None
+    if isinstance(obj, (list, tuple)):
+        items: Any = ((f"{where}[{i}]", v) for i, v in enumerate(obj))
+    elif isinstance(obj, dict):
+        for k in obj:
+            if type(k) not in (str, int):
+                return where or "(top level)", f"a dict key of type {type(k).__name__}"
+        items = ((f"{where}.{k}" if where else str(k), v) for k, v in obj.items())
+    else:
+        return where or "(top level)", f"a {type(obj).__module__}.{type(obj).__qualname__}"
+    for path, v in items:
+        bad = _first_bad(v, path)
+        if bad is not None:
+            return bad
+    return None
+
+
+def check_plain(obj: Any, path: str | Path) -> None:
+    """Raise CheckpointError naming the first entry of ``obj`` that is not a tensor or plain data."""
+    bad = _first_bad(obj, "")
+    if bad is not None:
+        raise CheckpointError(f"{path}: entry '{bad[0]}' is {bad[1]}; a checkpoint holds only {ALLOWED}")
+
+
+def write(state: Mapping[str, Any], path: str | Path) -> None:
+    """Check that ``state`` is plain data, then ``torch.save`` it to a temporary file next to ``path`` and
+    rename that into place (a crash leaves the old file or the new one, never half of one)."""
+    path = Path(path)
+    check_plain(dict(state), path)  # an agent never writes what the loader would refuse
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(dict(state), tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+class _Node:
+    """A value of the simulated pickle stack: the globals it was built from, and for dicts their items."""
+
+    __slots__ = ("taint", "value", "items")
+
+    def __init__(self, taint: frozenset[str] = frozenset(), value: Any = None) -> None:
+        self.taint, self.value, self.items = set(taint), value, {}
+
+
+_MARK = object()
+_IN_PLACE = {"APPEND", "APPENDS", "SETITEM", "SETITEMS", "ADDITEMS", "BUILD"}
+_CODE_OPS = {"STACK_GLOBAL", "INST", "OBJ", "EXT1", "EXT2", "EXT4"}  # never accepted by torch's unpickler
+
+
+def _tainted_entries(pkl: bytes, unsafe: set[str]) -> list[tuple[str, str]]:
+    """(entry path, global) for the dict entries of the pickle ``pkl`` built from a global in ``unsafe``
+    (or from an opcode that refers to code by other means).
+
+    Reads the opcodes with :mod:`pickletools` and only tracks which stack value came from what: nothing is
+    imported, called or constructed.
+    """
+    stack: list[Any] = []
+    marks: list[int] = []
+    memo: dict[Any, Any] = {}
+    root: _Node | None = None
+    for op, arg, _ in pickletools.genops(pkl):
+        name, before = op.name, op.stack_before
+        if name == "MARK":
+            marks.append(len(stack))
+            stack.append(_MARK)
+            continue
+        if name in ("PUT", "BINPUT", "LONG_BINPUT", "MEMOIZE"):
+            memo[len(memo) if name == "MEMOIZE" else arg] = stack[-1]
+            continue
+        if name in ("GET", "BINGET", "LONG_BINGET"):
+            stack.append(memo.get(arg, _Node()))
+            continue
+        if name == "DUP":
+            stack.append(stack[-1])
+            continue
+        if pickletools.markobject in before:
+            top = marks.pop()
+            n_below = before.index(pickletools.markobject)
+            popped = stack[top - n_below:top] + stack[top + 1:]
+            del stack[top - n_below:]
+        else:
+            popped = stack[len(stack) - len(before):] if before else []
+            del stack[len(stack) - len(before):]
+        taint = set().union(*(n.taint for n in popped if isinstance(n, _Node)))
+        if name in ("GLOBAL", "INST"):
+            qual = ".".join(str(arg).split(" ", 1))
+            if name == "INST" or qual in unsafe:
+                taint.add(qual)
+        elif name == "STACK_GLOBAL":
+            taint.add(".".join(str(n.value) for n in popped))
+        elif name in _CODE_OPS:
+            taint.add(f"<{name} opcode>")
+        if name == "STOP":
+            root = popped[0] if popped and isinstance(popped[0], _Node) else None
+        elif name in _IN_PLACE:
+            target = popped[0]
+            target.taint |= taint
+            if name in ("SETITEM", "SETITEMS"):
+                pairs = popped[1:]
+                for k, v in zip(pairs[::2], pairs[1::2]):
+                    target.items[k.value] = v
+            stack.append(target)
+        elif op.stack_after:
+            stack.append(_Node(frozenset(taint), arg))
+    found: list[tuple[str, str]] = []
+
+    def walk(node: _Node, where: str) -> None:
+        for key, child in node.items.items():
+            if isinstance(child, _Node) and child.taint:
+                sub = f"{where}.{key}" if where else str(key)
+                if any(isinstance(c, _Node) and c.taint for c in child.items.values()):
+                    walk(child, sub)
+                else:
+                    found.append((sub, sorted(child.taint)[0]))
+
+    if root is not None:
+        walk(root, "")
+    return found
+
+
+def _refusal(path: Path, error: Exception) -> CheckpointError:
+    """The one-line error for a file torch's restricted unpickler refused, naming the entry if it can."""
+    try:
+        unsafe = set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception:  # opcodes torch cannot even scan: _tainted_entries still finds code-referring ones
+        unsafe = set()
+    entries: list[tuple[str, str]] = []
+    try:
+        with zipfile.ZipFile(path) as z:
+            (pkl,) = [n for n in z.namelist() if n.endswith("/data.pkl") and n.count("/") == 1]
+            entries = _tainted_entries(z.read(pkl), unsafe)
+    except Exception:  # not a zip, damaged, no data.pkl: report without the entry
+        entries = []
+    if entries:
+        where, what = entries[0]
+        more = f" (and {len(entries) - 1} more)" if len(entries) > 1 else ""
+        return CheckpointError(f"{path}: refused: entry '{where}' holds a pickled object ({what}){more}; a "
+                               f"checkpoint holds only {ALLOWED}, and loading one runs no code from it")
+    what = ", ".join(sorted(unsafe)) or str(error).strip().splitlines()[-1][:200]
+    return CheckpointError(f"{path}: refused: it holds pickled objects ({what}); a checkpoint holds only "
+                           f"{ALLOWED}, and loading one runs no code from it")
+
+
+def read(path: str | Path) -> dict[str, Any]:
+    """Load a checkpoint with torch's restricted unpickler and check that it is a dict of plain data.
+
+    Raises FileNotFoundError for a missing file and CheckpointError (one line) for anything else.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        raise _refusal(path, e) from None
+    except Exception as e:  # truncated or not a torch file: report it, not a traceback
+        line = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {line})") from None
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"{path}: not an agent checkpoint (it holds a {type(ckpt).__name__}, not a dict)")
+    check_plain(ckpt, path)
+    return ckpt
+
+
+def check_layout(ckpt: Mapping[str, Any], path: str | Path, algo: str, fmt: int,
+                 entries: Mapping[str, type | tuple[type, ...]]) -> None:
+    """Raise CheckpointError unless ``ckpt`` is of format ``fmt`` and has exactly ``entries`` (name -> type).
+
+    An older format says so (it was written by an older gmdp), before its entries are looked at.
+    """
+    got = ckpt.get("format")
+    if got != fmt:
+        if isinstance(got, int) and not isinstance(got, bool) and got < fmt:
+            raise CheckpointError(f"{path}: saved by an older gmdp ({algo} checkpoint format {got}, this "
+                                  f"version reads format {fmt}); retrain, or resume it with the gmdp version "
+                                  f"that wrote it")
+        raise CheckpointError(f"{path}: {algo} checkpoint format {got!r} is not the format {fmt} this gmdp "
+                              f"reads (a newer gmdp wrote it, or the file is damaged)")
+    missing = [k for k in entries if k not in ckpt]
+    extra = [k for k in ckpt if k not in entries]
+    if missing or extra:
+        what = "; ".join(s for s in (missing and f"missing entries {', '.join(map(repr, missing))}",
+                                     extra and f"unexpected entries {', '.join(map(repr, extra))}") if s)
+        raise CheckpointError(f"{path}: not a {algo} checkpoint of format {fmt}: {what}")
+    for k, typ in entries.items():
+        if not isinstance(ckpt[k], typ) or (isinstance(ckpt[k], bool) and typ is int):
+            names = " or ".join(t.__name__ for t in (typ if isinstance(typ, tuple) else (typ,)))
+            raise CheckpointError(f"{path}: entry '{k}' is a {type(ckpt[k]).__name__}, expected {names}")
