@@ -41,7 +41,8 @@ def _first_bad(obj: Any, where: str) -> tuple[str, str] | None:
                 return where or "(top level)", f"a dict key of type {type(k).__name__}"
         items = ((f"{where}.{k}" if where else str(k), v) for k, v in obj.items())
     else:
-        return where or "(top level)", f"a {type(obj).__module__}.{type(obj).__qualname__}"
+        mod, name = type(obj).__module__, type(obj).__qualname__
+        return where or "(top level)", f"a {name if mod == 'builtins' else f'{mod}.{name}'} object"
     for path, v in items:
         bad = _first_bad(v, path)
         if bad is not None:
@@ -53,7 +54,7 @@ def check_plain(obj: Any, path: str | Path) -> None:
     """Raise CheckpointError naming the first entry of ``obj`` that is not a tensor or plain data."""
     bad = _first_bad(obj, "")
     if bad is not None:
-        raise CheckpointError(f"{path}: entry '{bad[0]}' is {bad[1]}; a checkpoint holds only {ALLOWED}")
+        raise CheckpointError(f"{path}: refused: entry '{bad[0]}' holds {bad[1]}; a checkpoint holds only {ALLOWED}")
 
 
 def write(state: Mapping[str, Any], path: str | Path) -> None:
@@ -76,18 +77,17 @@ class _Node:
 
     __slots__ = ("taint", "value", "items")
 
-    def __init__(self, taint: frozenset[str] = frozenset(), value: Any = None) -> None:
-        self.taint, self.value, self.items = set(taint), value, {}
+    def __init__(self, taint: set[str] | None = None, value: Any = None) -> None:
+        self.taint, self.value, self.items = taint or set(), value, {}
 
 
 _MARK = object()
 _IN_PLACE = {"APPEND", "APPENDS", "SETITEM", "SETITEMS", "ADDITEMS", "BUILD"}
-_CODE_OPS = {"STACK_GLOBAL", "INST", "OBJ", "EXT1", "EXT2", "EXT4"}  # never accepted by torch's unpickler
 
 
 def _tainted_entries(pkl: bytes, unsafe: set[str]) -> list[tuple[str, str]]:
-    """(entry path, global) for the dict entries of the pickle ``pkl`` built from a global in ``unsafe``
-    (or from an opcode that refers to code by other means).
+    """(entry path, global) for each dict entry of the pickle ``pkl`` that is built from a GLOBAL in
+    ``unsafe`` (the deepest dict entry that holds it).
 
     Reads the opcodes with :mod:`pickletools` and only tracks which stack value came from what: nothing is
     imported, called or constructed.
@@ -120,14 +120,9 @@ def _tainted_entries(pkl: bytes, unsafe: set[str]) -> list[tuple[str, str]]:
             popped = stack[len(stack) - len(before):] if before else []
             del stack[len(stack) - len(before):]
         taint = set().union(*(n.taint for n in popped if isinstance(n, _Node)))
-        if name in ("GLOBAL", "INST"):
-            qual = ".".join(str(arg).split(" ", 1))
-            if name == "INST" or qual in unsafe:
-                taint.add(qual)
-        elif name == "STACK_GLOBAL":
-            taint.add(".".join(str(n.value) for n in popped))
-        elif name in _CODE_OPS:
-            taint.add(f"<{name} opcode>")
+        qual = ".".join(str(arg).split(" ", 1)) if name == "GLOBAL" else ""  # arg: "module name"
+        if qual in unsafe:
+            taint.add(qual)
         if name == "STOP":
             root = popped[0] if popped and isinstance(popped[0], _Node) else None
         elif name in _IN_PLACE:
@@ -139,7 +134,7 @@ def _tainted_entries(pkl: bytes, unsafe: set[str]) -> list[tuple[str, str]]:
                     target.items[k.value] = v
             stack.append(target)
         elif op.stack_after:
-            stack.append(_Node(frozenset(taint), arg))
+            stack.append(_Node(taint, arg))
     found: list[tuple[str, str]] = []
 
     def walk(node: _Node, where: str) -> None:
@@ -160,7 +155,7 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
     """The one-line error for a file torch's restricted unpickler refused, naming the entry if it can."""
     try:
         unsafe = set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
-    except Exception:  # opcodes torch cannot even scan: _tainted_entries still finds code-referring ones
+    except Exception:  # opcodes torch's unpickler does not implement at all: no names to report
         unsafe = set()
     entries: list[tuple[str, str]] = []
     try:
@@ -169,14 +164,16 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
             entries = _tainted_entries(z.read(pkl), unsafe)
     except Exception:  # not a zip, damaged, no data.pkl: report without the entry
         entries = []
+    tail = f"a checkpoint holds only {ALLOWED}, and loading one runs no code from it"
     if entries:
         where, what = entries[0]
         more = f" (and {len(entries) - 1} more)" if len(entries) > 1 else ""
-        return CheckpointError(f"{path}: refused: entry '{where}' holds a pickled object ({what}){more}; a "
-                               f"checkpoint holds only {ALLOWED}, and loading one runs no code from it")
-    what = ", ".join(sorted(unsafe)) or str(error).strip().splitlines()[-1][:200]
-    return CheckpointError(f"{path}: refused: it holds pickled objects ({what}); a checkpoint holds only "
-                           f"{ALLOWED}, and loading one runs no code from it")
+        return CheckpointError(f"{path}: refused: entry '{where}' holds a pickled object ({what}){more}; {tail}")
+    if unsafe:
+        return CheckpointError(f"{path}: refused: it holds pickled objects ({', '.join(sorted(unsafe))}); {tail}")
+    reason = str(error).split("WeightsUnpickler error:", 1)[-1]
+    reason = next((ln.strip() for ln in reason.splitlines() if ln.strip()), type(error).__name__)[:200]
+    return CheckpointError(f"{path}: not a readable checkpoint (torch's restricted unpickler: {reason})")
 
 
 def read(path: str | Path) -> dict[str, Any]:

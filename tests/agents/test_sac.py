@@ -1,13 +1,20 @@
-"""SB3 SAC behind the agents interface: smoke training, chunked learning, save/load with its buffer."""
+"""SB3 SAC behind the agents interface: smoke training, chunked learning, save/load with its buffer (as\ntensors: an old-format checkpoint with SB3 pickles in it is refused unread)."""
 
 from __future__ import annotations
+
+import dataclasses
+import io
+import pickle
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import agents
 import gmdp_envs  # noqa: F401
+from agents.checkpoint import CheckpointError, check_plain
+from agents.sac import _buffer_state, _load_buffer_state
 
 ENV = "GMDP/PointMass2D-v0"
 
@@ -60,3 +67,55 @@ def test_sac_config_errors() -> None:
         agents.make("sac", env, preset="smoke", net_arch="big")
     with pytest.raises(ValueError, match="unknown override 'gama'"):
         agents.make("sac", env, preset="smoke", gama=0.9)
+
+
+def test_old_format_checkpoints_are_refused_without_reading_their_pickles(tmp_path, payload) -> None:
+    """Format 1 embedded SB3's model zip and replay-buffer pickle: such a file is refused before either
+    is read, so a payload in place of the buffer (the attack that motivated format 2) never runs."""
+    env = gym.make(ENV)
+    agent = agents.make("sac", env, preset="smoke", seed=0)
+    model_zip = io.BytesIO()
+    agent.model.save(model_zip)
+    as_tensor = (lambda b: torch.frombuffer(bytearray(b), dtype=torch.uint8))
+    path = tmp_path / "old.pt"
+    torch.save({"algo": "sac", "format": 1, "config": dataclasses.asdict(agent.config),
+                "sb3_model": as_tensor(model_zip.getvalue()), "sb3_replay_buffer": as_tensor(pickle.dumps(payload)),
+                "episode": agent._episode, "rng": agent._rng,
+                "action_space_rng": agent.model.action_space.np_random.bit_generator.state}, path)
+    with pytest.raises(CheckpointError) as err:
+        agents.load(path, env)
+    assert str(err.value) == (f"{path}: saved by an older gmdp (sac checkpoint format 1, this version reads "
+                              f"format 2); retrain, or resume it with the gmdp version that wrote it")
+    assert not payload.path.exists()
+    # Control: format 1's reader (SB3's load_replay_buffer, i.e. pickle) does run the payload.
+    with pytest.raises(Exception):
+        agent.model.load_replay_buffer(io.BytesIO(pickle.dumps(payload)))
+    assert payload.path.exists()
+
+
+def test_replay_buffer_state_is_generic_over_replay_buffer_subclasses() -> None:
+    """Saved and restored through SB3's ReplayBuffer arrays and pos/full only, so a subclass works too."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    class Tagged(ReplayBuffer):
+        tag = "subclass"
+
+    env = gym.make(ENV)
+    bufs = [Tagged(5, env.observation_space, env.action_space) for _ in range(2)]
+    rng = np.random.default_rng(0)
+    for i in range(7):  # wraps around: full, pos 2
+        bufs[0].add(rng.normal(size=(1, 4)), rng.normal(size=(1, 4)), rng.uniform(-1, 1, (1, 2)),
+                    np.array([float(i)]), np.array([i == 3]), [{"TimeLimit.truncated": i == 3}])
+    state = _buffer_state(bufs[0])
+    check_plain(state, "buffer")
+    _load_buffer_state(bufs[1], state)
+    assert (bufs[1].pos, bufs[1].full) == (2, True)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        assert np.array_equal(getattr(bufs[0], name), getattr(bufs[1], name)), name
+    assert bufs[1].timeouts.sum() == 1  # the entries are really filled (not all zeros on both sides)
+    bad = {**state, "observations": state["observations"][:, :, :3]}
+    with pytest.raises(ValueError, match=r"entry 'replay_buffer.observations' is torch.float32 \(5, 1, 3\), "
+                                         r"expected float32 \(5, 1, 4\)"):
+        _load_buffer_state(bufs[1], bad)
+    with pytest.raises(ValueError, match="pos=9, full=True do not fit a buffer of 5 rows"):
+        _load_buffer_state(bufs[1], {**state, "pos": 9})

@@ -1,0 +1,142 @@
+"""Checkpoints are read without running code from them: crafted pickle payloads in the entries of every
+agent's checkpoint are refused (one line naming the file and the entry) and never run; layouts are checked."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import agents
+import gmdp_envs  # noqa: F401  (registers the envs)
+from agents.checkpoint import CheckpointError, check_plain, write
+
+ENV = "GMDP/PointMass2D-v0"
+SMALL = {"tdmpc": {"seed_steps": 20}, "eq-tdmpc": {"seed_steps": 20, "group": "D4"}, "sac": {"learning_starts": 20}}
+BUFFER = {"tdmpc": "buffer", "eq-tdmpc": "buffer", "sac": "replay_buffer"}  # the entry the issue's attack used
+
+
+@pytest.fixture(scope="module", params=sorted(SMALL))
+def saved(request, tmp_path_factory) -> tuple[str, dict, int]:
+    """(algo, its checkpoint dict, env steps) of an agent trained past seeding (so its buffer is filled)."""
+    algo = request.param
+    env = gym.make(ENV)
+    agent = agents.make(algo, env, preset="smoke", seed=0, **SMALL[algo])
+    agent.learn(env, 40)
+    path = tmp_path_factory.mktemp(algo) / "ckpt.pt"
+    agent.save(path)
+    return algo, torch.load(path, weights_only=True), agent.env_steps  # our own file: trusted
+
+
+def _crafted(ckpt: dict, tmp_path: Path, **entries) -> Path:
+    path = tmp_path / "crafted.pt"
+    torch.save({**ckpt, **entries}, path)
+    return path
+
+
+def test_a_saved_checkpoint_holds_only_plain_data_and_loads(saved, tmp_path) -> None:
+    algo, ckpt, steps = saved
+    check_plain(ckpt, "ckpt")
+    assert ckpt["algo"] == algo and set(ckpt) == set(agents.agent_class(algo).CHECKPOINT_ENTRIES)
+    back = agents.load(_crafted(ckpt, tmp_path), gym.make(ENV))
+    assert back.env_steps == steps >= 40
+
+
+def test_payload_entries_are_refused_and_never_run(saved, tmp_path, payload) -> None:
+    algo, ckpt, _ = saved
+    marker = payload.path
+    entry = BUFFER[algo]
+    inner = sorted(ckpt[entry])[0]
+    cases = {
+        # (crafted entries, entry the error must name)
+        "object": ({entry: payload}, f"entry '{entry}' holds a pickled object (io.open)"),
+        "nested": ({entry: {**ckpt[entry], inner: [1, payload]}},
+                   f"entry '{entry}.{inner}' holds a pickled object (io.open)"),
+        "in config": ({"config": {**ckpt["config"], "seed": payload}},
+                      "entry 'config.seed' holds a pickled object"),
+        "pickled bytes": ({entry: pickle.dumps(payload)}, f"entry '{entry}' holds a bytes object"),
+        "bytearray": ({entry: [bytearray(pickle.dumps(payload))]},
+                      f"entry '{entry}[0]' holds a bytearray object"),
+        "pickle as uint8 tensor": ({entry: torch.frombuffer(bytearray(pickle.dumps(payload)),
+                                                            dtype=torch.uint8)},
+                                   f"entry '{entry}' is a Tensor, expected dict"),
+    }
+    for name, (entries, message) in cases.items():
+        path = _crafted(ckpt, tmp_path, **entries)
+        with pytest.raises(CheckpointError) as err:
+            agents.load(path, gym.make(ENV))
+        text = str(err.value)
+        assert "\n" not in text and text.startswith(f"{path}: ") and message in text, (name, text)
+        assert not marker.exists(), name
+    # Control: the crafted files are live, an unrestricted unpickler does create the file.
+    torch.load(_crafted(ckpt, tmp_path, **cases["nested"][0]), weights_only=False)
+    assert marker.exists()
+
+
+def test_a_whole_file_payload_is_refused(tmp_path, payload) -> None:
+    marker = payload.path
+    path = tmp_path / "evil.pt"
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match=r"evil.pt: refused: it holds pickled objects \(io.open\)"):
+        agents.load(path, gym.make(ENV))
+    assert not marker.exists()
+
+
+def test_layout_errors_name_the_file_and_what_is_wrong(saved, tmp_path) -> None:
+    algo, ckpt, _ = saved
+    fmt = agents.agent_class(algo).CHECKPOINT_FORMAT
+    entry = BUFFER[algo]
+    env = gym.make(ENV)
+    cases = [
+        ({"format": fmt + 1}, f"format {fmt + 1} is not the format {fmt}"),
+        ({"format": "1"}, "format '1' is not the format"),
+        ({"extra": torch.zeros(1)}, "unexpected entries 'extra'"),
+        ({"algo": "dqn"}, "its 'algo' entry is 'dqn'; allowed: tdmpc, eq-tdmpc, sac"),
+        ({"config": [1, 2]}, "entry 'config' is a list, expected dict"),
+        ({entry: {}}, f"cannot restore the {algo} agent from it"),
+    ]
+    for entries, message in cases:
+        path = _crafted(ckpt, tmp_path, **entries)
+        with pytest.raises(CheckpointError, match=message.replace("(", r"\(").replace(")", r"\)")) as err:
+            agents.load(path, env)
+        assert "\n" not in str(err.value) and str(err.value).startswith(f"{path}: ")
+    missing = tmp_path / "missing.pt"
+    torch.save({k: v for k, v in ckpt.items() if k != entry}, missing)
+    with pytest.raises(CheckpointError, match=f"missing entries '{entry}'"):
+        agents.load(missing, env)
+
+
+def test_damaged_and_foreign_files_are_reported(tmp_path) -> None:
+    env = gym.make(ENV)
+    path = tmp_path / "a.pt"
+    agents.make("tdmpc", env, preset="smoke").save(path)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[:2000])
+    with pytest.raises(CheckpointError, match="truncated.pt: not a readable checkpoint"):
+        agents.load(truncated, env)
+    text = tmp_path / "text.pt"
+    text.write_text("not a checkpoint")
+    with pytest.raises(CheckpointError, match="text.pt: not a readable checkpoint"):
+        agents.load(text, env)
+    tensor = tmp_path / "tensor.pt"
+    torch.save(torch.zeros(2), tensor)
+    with pytest.raises(CheckpointError, match="not an agent checkpoint .it holds a Tensor"):
+        agents.load(tensor, env)
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        agents.load(tmp_path / "nope.pt", env)
+
+
+def test_write_refuses_what_read_would_refuse(tmp_path) -> None:
+    path = tmp_path / "x.pt"
+    for value, what in [(np.float64(1.0), "numpy.float64 object"), (np.zeros(2), "numpy.ndarray object"),
+                        (torch.nn.Parameter(torch.zeros(1)), "torch.nn.parameter.Parameter object"),
+                        ({(1, 2): 3}, "dict key of type tuple")]:
+        with pytest.raises(CheckpointError, match=f"entry 'a.b' holds a {what}"):
+            write({"a": {"b": value}}, path)
+        assert not path.exists() and not list(tmp_path.iterdir())
+    write({"a": {"b": [1, 2.0, "s", None, True, (torch.zeros(1),)], 3: {}}}, path)
+    assert torch.load(path, weights_only=True)["a"]["b"][:5] == [1, 2.0, "s", None, True]
