@@ -23,7 +23,7 @@ import torch
 
 from agents import checkpoint, runtime
 from agents.config import RunConfig, config_from_dict
-from agents.tdmpc.agent import check_spaces, max_episode_steps
+from agents.tdmpc.agent import check_spaces, env_snapshot, max_episode_steps, restore_env_snapshot
 
 CHECKPOINT_FORMAT = 2  # 1: SB3's model zip and replay-buffer pickle (refused: reading them runs pickle)
 # The arrays of SB3's ReplayBuffer (and of its subclasses); the first len(buffer) rows are saved.
@@ -176,7 +176,7 @@ class SAC:
         self._max_episode_steps = max_episode_steps(env)
         self._env_ref: Any = None
         self._needs_restore = False
-        self._episode: dict[str, Any] = {"obs": None, "rewards": [], "env_rng_state": None}
+        self._episode: dict[str, Any] = {"obs": None, "rewards": [], "env_rng_state": None, "env_snapshot": None}
         caller = _global_rng_state()
         try:
             self.model = self._new_model(env)
@@ -217,6 +217,7 @@ class SAC:
         ep = self._episode
         if ep["obs"] is not None:
             inner.reset(options={"state": ep["obs"].numpy()})
+            restore_env_snapshot(inner, ep.get("env_snapshot"))
             limit = _find_wrapper(inner, gym.wrappers.TimeLimit)
             if limit is not None:
                 limit._elapsed_steps = len(ep["rewards"])  # so that truncation comes at the same step
@@ -281,6 +282,7 @@ class SAC:
             "obs": None if last is None else torch.as_tensor(np.asarray(last[0], dtype=np.float32)),
             "rewards": [] if mon is None else [float(r) for r in mon.rewards],
             "env_rng_state": env.unwrapped.np_random.bit_generator.state,
+            "env_snapshot": None if last is None else env_snapshot(env),  # exact resume: obs is float32
         }
 
     def act(self, obs: Any, eval_mode: bool = True, first_step: bool = False) -> np.ndarray:

@@ -58,6 +58,18 @@ def max_episode_steps(env: gym.Env) -> int:
     return int(n) if n else 1000
 
 
+def env_snapshot(env: gym.Env) -> dict[str, Tensor] | None:
+    """The env's exact (float64) simulator state as tensors, if it offers one (``get_snapshot``), else None."""
+    get = getattr(env.unwrapped, "get_snapshot", None)
+    return None if get is None else {k: torch.as_tensor(v) for k, v in get().items()}
+
+
+def restore_env_snapshot(env: gym.Env, snapshot: dict[str, Tensor] | None) -> None:
+    """Put an :func:`env_snapshot` back (the float32 observation an episode is restored from rounds it)."""
+    if snapshot is not None and hasattr(env.unwrapped, "set_snapshot"):
+        env.unwrapped.set_snapshot({k: v.numpy() for k, v in snapshot.items()})
+
+
 class TDMPC:
     """TD-MPC with the interface of ``agents.make`` (learn / act / evaluate / save / load)."""
 
@@ -292,9 +304,7 @@ class TDMPC:
                 return
         if self._obs is not None:  # mid-episode: start the env at exactly the saved state
             env.reset(options={"state": self._obs})
-            if self._env_snapshot is not None and hasattr(env.unwrapped, "set_snapshot"):
-                # the float32 observation rounds the float64 simulator state: restore that exactly
-                env.unwrapped.set_snapshot({k: v.numpy() for k, v in self._env_snapshot.items()})
+            restore_env_snapshot(env, self._env_snapshot)
         if self._env_rng_state is not None:
             env.unwrapped.np_random.bit_generator.state = self._env_rng_state
         self._env_ref = weakref.ref(env)
@@ -374,9 +384,7 @@ class TDMPC:
                 emit({})
         self._env_rng_state = env.unwrapped.np_random.bit_generator.state
         self._env_ref = weakref.ref(env)
-        snapshot = getattr(env.unwrapped, "get_snapshot", None)
-        self._env_snapshot = (None if self._obs is None or snapshot is None
-                              else {k: torch.as_tensor(v) for k, v in snapshot().items()})
+        self._env_snapshot = None if self._obs is None else env_snapshot(env)
 
     def evaluate(self, env: gym.Env, n_episodes: int, seed: int) -> list[float]:
         """Returns of ``n_episodes`` full episodes planned in eval mode (env reset seeds seed, seed+1, ...).

@@ -1,10 +1,12 @@
 """End-to-end gmdp-bench with real agents (smoke preset, tiny runs): sweep, status, plot, report, resume
-after SIGKILL, failing runs, locks, and the Ray launcher against a real local head."""
+after SIGKILL, sac resume, refusal of checkpoints with pickle payloads, failing runs, locks, and the Ray
+launcher against a real local head."""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -14,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 
 import benchmarks
 from benchmarks import spec
@@ -150,6 +153,66 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
     cols = ["env_step", "consistency_loss"]
     pd.testing.assert_frame_equal(pd.read_csv(killed / ref_run.name / "train.csv")[cols],
                                   pd.read_csv(ref_run / "train.csv")[cols])
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder of an uninterrupted sac run of seed 0 (same arguments as the sweep: evals at 300, 600)."""
+    out = tmp_path_factory.mktemp("bench") / "sac-runs"
+    r = bench("run", "--algos", "sac", "--envs", ENV3D, "--seed-list", "0", "--out", str(out), *TINY)
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
+    (run,) = [p for p in out.iterdir() if p.name.startswith("sac__")]
+    return run
+
+
+@pytest.mark.slow
+def test_sac_resumed_run_gives_the_same_curve(sac_run: Path, tmp_path: Path) -> None:
+    """A sac run stopped at its first checkpoint (300 steps) and resumed by a second gmdp-bench process
+    gives the same eval curve and training rows as the uninterrupted run."""
+    args = ["--algos", "sac", "--envs", ENV3D, "--seed-list", "0", "--out", str(tmp_path), *TINY]
+    r = bench("run", *args, "--steps", "300")
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
+    run = tmp_path / sac_run.name
+    assert [s for s, _ in _eval_returns(run)] == [300]
+    r = bench("run", *args)
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
+    resumed = json.loads((run / "run.json").read_text())
+    assert resumed["status"] == "done" and resumed["attempts"] == 2 and resumed["history"][-1]["resumed_from"] == 300
+    assert [s for s, _ in _eval_returns(sac_run)] == [300, 600]
+    assert _eval_returns(run) == _eval_returns(sac_run)
+    cols = ["env_step", "actor_loss", "critic_loss", "ent_coef"]
+    train = pd.read_csv(run / "train.csv")[cols]
+    assert train["actor_loss"].notna().sum() > 10  # the compared columns hold values after learning starts
+    pd.testing.assert_frame_equal(train, pd.read_csv(sac_run / "train.csv")[cols])
+
+
+@pytest.mark.slow
+def test_resume_refuses_checkpoints_with_pickle_payloads(sweep: Path, sac_run: Path, tmp_path: Path,
+                                                         payload) -> None:
+    """Run folders received from someone else, one per algorithm, whose checkpoint entries carry a pickle
+    payload: resuming them fails each run with one line naming the file and the entry; nothing runs."""
+    out = tmp_path / "received"
+    entry = {"tdmpc": "buffer", "eq-tdmpc": "model", "sac": "replay_buffer"}
+    crafted: dict[Path, str] = {}
+    for src in [p for p in sweep.iterdir() if "__s0__" in p.name] + [sac_run]:
+        shutil.copytree(src, out / src.name)
+        path = out / src.name / "checkpoint.pt"
+        ckpt = torch.load(path, weights_only=True)  # our own sweep's file: trusted
+        name = entry[ckpt["algo"]]
+        torch.save({**ckpt, name: payload}, path)
+        crafted[path] = name
+    assert len(crafted) == 3
+    before = {p: p.read_bytes() for p in crafted}
+    r = bench("run", "--algos", "eq-tdmpc:O,tdmpc,sac", "--envs", ENV3D, "--seed-list", "0", "--out", str(out),
+              *TINY, "--steps", "900")
+    assert r.returncode == 1 and "3 failed" in r.stdout, r.stdout + r.stderr[-3000:]
+    for path, name in crafted.items():
+        message = f"{path}: refused: entry '{name}' holds a pickled object (io.open)"
+        error = json.loads((path.parent / "run.json").read_text())["error"]["message"]
+        assert error.startswith(f"CheckpointError: {message}") and "\n" not in error, error
+        assert message in r.stderr
+        assert path.read_bytes() == before[path]  # left as it was
+    assert not payload.path.exists()
 
 
 @pytest.mark.slow
