@@ -82,7 +82,7 @@ def load(path: str | Path, env: gym.Env) -> Any:
 
     ckpt = read(path)
     algo = ckpt.get("algo")
-    if algo not in _REGISTRY:
+    if not isinstance(algo, str) or algo not in _REGISTRY:
         raise CheckpointError(f"{path}: not an agent checkpoint (its 'algo' entry is {algo!r}; "
                               f"allowed: {', '.join(ALGOS)})")
     cls = agent_class(algo)

@@ -29,30 +29,34 @@ class CheckpointError(ValueError):
     """A checkpoint file that cannot be used: unreadable, refused, or of another layout (one-line message)."""
 
 
-def _first_bad(obj: Any, where: str) -> tuple[str, str] | None:
+def _first_bad(obj: Any) -> tuple[str, str] | None:
     """(entry path, what it is) of the first value that is not a tensor or plain data, else None."""
-    if type(obj) is torch.Tensor or type(obj) in _PLAIN:  # exact types: np.float64 is a float, but not plain
-        return None
-    if isinstance(obj, (list, tuple)):
-        items: Any = ((f"{where}[{i}]", v) for i, v in enumerate(obj))
-    elif isinstance(obj, dict):
-        for k in obj:
-            if type(k) not in (str, int):
-                return where or "(top level)", f"a dict key of type {type(k).__name__}"
-        items = ((f"{where}.{k}" if where else str(k), v) for k, v in obj.items())
-    else:
-        mod, name = type(obj).__module__, type(obj).__qualname__
-        return where or "(top level)", f"a {name if mod == 'builtins' else f'{mod}.{name}'} object"
-    for path, v in items:
-        bad = _first_bad(v, path)
-        if bad is not None:
-            return bad
+    todo: list[tuple[str, Any]] = [("", obj)]
+    seen: set[int] = set()  # the unpickler can build self-referencing containers
+    while todo:
+        where, obj = todo.pop()
+        if type(obj) is torch.Tensor or type(obj) in _PLAIN:  # exact: np.float64 is a float, but not plain
+            continue
+        if id(obj) in seen:
+            continue
+        if isinstance(obj, (list, tuple)):
+            seen.add(id(obj))
+            todo.extend(reversed([(f"{where}[{i}]", v) for i, v in enumerate(obj)]))
+        elif isinstance(obj, dict):
+            seen.add(id(obj))
+            for k in obj:
+                if type(k) not in (str, int):
+                    return where or "(top level)", f"a dict key of type {type(k).__name__}"
+            todo.extend(reversed([(f"{where}.{k}" if where else str(k), v) for k, v in obj.items()]))
+        else:
+            mod, name = type(obj).__module__, type(obj).__qualname__
+            return where or "(top level)", f"a {name if mod == 'builtins' else f'{mod}.{name}'} object"
     return None
 
 
 def check_plain(obj: Any, path: str | Path) -> None:
     """Raise CheckpointError naming the first entry of ``obj`` that is not a tensor or plain data."""
-    bad = _first_bad(obj, "")
+    bad = _first_bad(obj)
     if bad is not None:
         raise CheckpointError(f"{path}: refused: entry '{bad[0]}' holds {bad[1]}; a checkpoint holds only {ALLOWED}")
 

@@ -149,8 +149,9 @@ def _load_buffer_state(buf: Any, state: dict[str, Any]) -> None:
 
 
 def _check_names(entry: str, got: Any, expected: Any) -> None:
+    """Raise ValueError unless the checkpoint entry ``got`` is a dict with exactly the keys ``expected``."""
     if not isinstance(got, dict) or set(got) != set(expected):
-        have = sorted(got) if isinstance(got, dict) else type(got).__name__
+        have = sorted(map(str, got)) if isinstance(got, dict) else type(got).__name__
         raise ValueError(f"entry '{entry}' holds {have}, expected {sorted(expected)}")
 
 
@@ -357,10 +358,17 @@ class SAC:
                                      f"expected {tuple(target.shape)}")
                 target.copy_(saved)  # in place: the entropy optimizer holds this very tensor
         cnt = ckpt["counters"]
+        _check_names("counters", cnt, ["num_timesteps", "n_updates", "episode_num"])
         m.num_timesteps, m._n_updates = int(cnt["num_timesteps"]), int(cnt["n_updates"])
         m._episode_num = int(cnt["episode_num"])
         _load_buffer_state(m.replay_buffer, ckpt["replay_buffer"])
         m.action_space.np_random.bit_generator.state = ckpt["action_space_rng"]
+        _check_names("episode", ckpt["episode"], agent._episode)
+        caller = _global_rng_state()
+        try:
+            _set_global_rng_state(ckpt["rng"])  # a damaged RNG state fails here, not in a later learn()
+        finally:
+            _set_global_rng_state(caller)
         agent._episode = ckpt["episode"]
         agent._rng = ckpt["rng"]
         agent._needs_restore = True  # the next learn() restores the saved episode into its env

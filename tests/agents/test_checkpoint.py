@@ -98,6 +98,8 @@ def test_layout_errors_name_the_file_and_what_is_wrong(saved, tmp_path) -> None:
         ({"algo": "dqn"}, "its 'algo' entry is 'dqn'; allowed: tdmpc, eq-tdmpc, sac"),
         ({"config": [1, 2]}, "entry 'config' is a list, expected dict"),
         ({entry: {}}, f"cannot restore the {algo} agent from it"),
+        ({"rng": {"torch": torch.zeros(3)}}, f"cannot restore the {algo} agent from it"),
+        ({"episode": {}}, f"cannot restore the {algo} agent from it"),
     ]
     for entries, message in cases:
         path = _crafted(ckpt, tmp_path, **entries)
@@ -138,5 +140,8 @@ def test_write_refuses_what_read_would_refuse(tmp_path) -> None:
         with pytest.raises(CheckpointError, match=f"entry 'a.b' holds a {what}"):
             write({"a": {"b": value}}, path)
         assert not path.exists() and not list(tmp_path.iterdir())
+    cycle: list = [torch.zeros(1)]
+    cycle.append(cycle)
+    check_plain({"a": cycle}, path)  # the unpickler can build such a list: the check terminates
     write({"a": {"b": [1, 2.0, "s", None, True, (torch.zeros(1),)], 3: {}}}, path)
     assert torch.load(path, weights_only=True)["a"]["b"][:5] == [1, 2.0, "s", None, True]
