@@ -19,10 +19,10 @@ from typing import Any
 
 import torch
 
-__all__ = ["CheckpointError", "write", "read", "check_layout"]
+__all__ = ["CheckpointError", "write", "read", "check_plain", "check_layout"]
 
 _PLAIN = (str, int, float, bool, type(None))
-ALLOWED = "tensors, numbers, strings, bools, None, and lists, tuples and dicts of those"
+_ALLOWED = "tensors, numbers, strings, bools, None, and lists, tuples and dicts of those"
 
 
 class CheckpointError(ValueError):
@@ -58,7 +58,8 @@ def check_plain(obj: Any, path: str | Path) -> None:
     """Raise CheckpointError naming the first entry of ``obj`` that is not a tensor or plain data."""
     bad = _first_bad(obj)
     if bad is not None:
-        raise CheckpointError(f"{path}: refused: entry '{bad[0]}' holds {bad[1]}; a checkpoint holds only {ALLOWED}")
+        raise CheckpointError(f"{path}: refused: entry '{bad[0]}' holds {bad[1]}; a checkpoint holds only "
+                              f"{_ALLOWED}")
 
 
 def write(state: Mapping[str, Any], path: str | Path) -> None:
@@ -168,7 +169,7 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
             entries = _tainted_entries(z.read(pkl), unsafe)
     except Exception:  # not a zip, damaged, no data.pkl: report without the entry
         entries = []
-    tail = f"a checkpoint holds only {ALLOWED}, and loading one runs no code from it"
+    tail = f"a checkpoint holds only {_ALLOWED}, and loading one runs no code from it"
     if entries:
         where, what = entries[0]
         more = f" (and {len(entries) - 1} more)" if len(entries) > 1 else ""

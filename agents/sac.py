@@ -218,7 +218,7 @@ class SAC:
         ep = self._episode
         if ep["obs"] is not None:
             inner.reset(options={"state": ep["obs"].numpy()})
-            restore_env_snapshot(inner, ep.get("env_snapshot"))
+            restore_env_snapshot(inner, ep["env_snapshot"])
             limit = _find_wrapper(inner, gym.wrappers.TimeLimit)
             if limit is not None:
                 limit._elapsed_steps = len(ep["rewards"])  # so that truncation comes at the same step

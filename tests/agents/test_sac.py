@@ -1,4 +1,5 @@
-"""SB3 SAC behind the agents interface: smoke training, chunked learning, save/load with its buffer (as\ntensors: an old-format checkpoint with SB3 pickles in it is refused unread)."""
+"""SB3 SAC behind the agents interface: smoke training, chunked learning, save/load with its buffer (as
+tensors: an old-format checkpoint with SB3 pickles in it is refused unread), exact resume."""
 
 from __future__ import annotations
 
@@ -49,33 +50,23 @@ def test_sac_learns_in_chunks_saves_and_resumes_exactly(tmp_path) -> None:
     assert returns == loaded.evaluate(gym.make(ENV), 1, seed=5)
 
 
-class Recorder(gym.Wrapper):
-    """Records every action passed to step."""
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.actions: list[np.ndarray] = []
-
-    def step(self, action):
-        self.actions.append(np.array(action, copy=True))
-        return self.env.step(action)
-
-
 def test_resumed_run_equals_uninterrupted_run(tmp_path) -> None:
     """The checkpoint carries the env's exact float64 snapshot, so a loaded agent in a fresh env trains
-    bit-identically to the agent that kept its own env."""
-    env = Recorder(gym.make(ENV))
+    bit-identically to the agent that kept its own env (the replay buffers record every step of both)."""
+    env = gym.make(ENV)
     agent = agents.make("sac", env, preset="smoke", seed=3, learning_starts=100, batch_size=16)
     agent.learn(env, 300)  # mid-episode, updating
     agent.save(tmp_path / "ckpt.pt")
-    n = len(env.actions)
     agent.learn(env, 300)
-    fresh = Recorder(gym.make(ENV))
+    fresh = gym.make(ENV)
     resumed = agents.load(tmp_path / "ckpt.pt", fresh)
     resumed.learn(fresh, 300)
-    assert np.array_equal(np.stack(fresh.actions), np.stack(env.actions[n:]))
-    for (k, a), b in zip(agent.model.policy.state_dict().items(), resumed.model.policy.state_dict().values()):
-        assert torch.equal(a, b), k
+    a, b = agent.model.replay_buffer, resumed.model.replay_buffer
+    assert a.size() == b.size() == 600
+    for name in ("observations", "next_observations", "actions", "rewards"):
+        assert np.array_equal(getattr(a, name)[:600], getattr(b, name)[:600]), name
+    for (k, x), y in zip(agent.model.policy.state_dict().items(), resumed.model.policy.state_dict().values()):
+        assert torch.equal(x, y), k
 
 
 def test_sac_logs_episodes() -> None:
