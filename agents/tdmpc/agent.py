@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import os
 import time
 import weakref
 from collections.abc import Callable
@@ -29,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents import runtime
+from agents import checkpoint, runtime
 from agents.config import config_from_dict
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
@@ -59,17 +58,16 @@ def max_episode_steps(env: gym.Env) -> int:
     return int(n) if n else 1000
 
 
-def _atomic_torch_save(obj: Any, path: str | Path) -> None:
-    """Write ``obj`` with torch.save to a temporary file next to ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+def env_snapshot(env: gym.Env) -> dict[str, Tensor] | None:
+    """The env's exact (float64) simulator state as tensors, if it offers one (``get_snapshot``), else None."""
+    get = getattr(env.unwrapped, "get_snapshot", None)
+    return None if get is None else {k: torch.as_tensor(v) for k, v in get().items()}
+
+
+def restore_env_snapshot(env: gym.Env, snapshot: dict[str, Tensor] | None) -> None:
+    """Put an :func:`env_snapshot` back (the float32 observation an episode is restored from rounds it)."""
+    if snapshot is not None and hasattr(env.unwrapped, "set_snapshot"):
+        env.unwrapped.set_snapshot({k: v.numpy() for k, v in snapshot.items()})
 
 
 class TDMPC:
@@ -77,6 +75,13 @@ class TDMPC:
 
     config_class: ClassVar[type] = TDMPCConfig
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = TDMPC_PRESETS
+    CHECKPOINT_FORMAT: ClassVar[int] = CHECKPOINT_FORMAT
+    # The entries of a checkpoint (see ``_state``) and their types, checked before any of them is used.
+    CHECKPOINT_ENTRIES: ClassVar[dict[str, Any]] = {
+        "algo": str, "format": int, "config": dict, "env_id": (str, type(None)), "model": dict,
+        "model_target": dict, "optim": dict, "pi_optim": dict, "buffer": dict, "counters": dict,
+        "episode": dict, "rng": dict,
+    }
 
     def __init__(self, env: gym.Env, config: TDMPCConfig) -> None:
         if not isinstance(config, self.config_class):
@@ -299,9 +304,7 @@ class TDMPC:
                 return
         if self._obs is not None:  # mid-episode: start the env at exactly the saved state
             env.reset(options={"state": self._obs})
-            if self._env_snapshot is not None and hasattr(env.unwrapped, "set_snapshot"):
-                # the float32 observation rounds the float64 simulator state: restore that exactly
-                env.unwrapped.set_snapshot({k: v.numpy() for k, v in self._env_snapshot.items()})
+            restore_env_snapshot(env, self._env_snapshot)
         if self._env_rng_state is not None:
             env.unwrapped.np_random.bit_generator.state = self._env_rng_state
         self._env_ref = weakref.ref(env)
@@ -381,9 +384,7 @@ class TDMPC:
                 emit({})
         self._env_rng_state = env.unwrapped.np_random.bit_generator.state
         self._env_ref = weakref.ref(env)
-        snapshot = getattr(env.unwrapped, "get_snapshot", None)
-        self._env_snapshot = (None if self._obs is None or snapshot is None
-                              else {k: torch.as_tensor(v) for k, v in snapshot().items()})
+        self._env_snapshot = None if self._obs is None else env_snapshot(env)
 
     def evaluate(self, env: gym.Env, n_episodes: int, seed: int) -> list[float]:
         """Returns of ``n_episodes`` full episodes planned in eval mode (env reset seeds seed, seed+1, ...).
@@ -448,12 +449,11 @@ class TDMPC:
         }
 
     def save(self, path: str | Path) -> None:
-        """Save the complete training state atomically (state_dicts and tensors only)."""
-        _atomic_torch_save(self._state(), path)
+        """Save the complete training state atomically (tensors and plain data only)."""
+        checkpoint.write(self._state(), path)
 
     def _load_state(self, ckpt: dict[str, Any]) -> None:
-        if ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint format {ckpt.get('format')!r} is not {CHECKPOINT_FORMAT}")
+        """Fill in a checkpoint whose layout ``agents.load`` has checked."""
         self.model.load_state_dict(ckpt["model"])
         self.model_target.load_state_dict(ckpt["model_target"])
         self.model_target.train()
