@@ -21,7 +21,7 @@ import gymnasium as gym
 
 from agents.config import field_names
 
-ALGOS: tuple[str, ...] = ("tdmpc", "eq-tdmpc", "sac")
+ALGOS: tuple[str, ...] = ("tdmpc", "eq-tdmpc", "sac", "tdmpc-aug", "sac-aug")
 PRESETS: tuple[str, ...] = ("paper", "cpu", "smoke")
 
 # name -> "module:Class"; imported only when used.
@@ -30,14 +30,25 @@ _REGISTRY: dict[str, str] = {
     "eq-tdmpc": "agents.equivariant.agent:EqTDMPC",
     "sac": "agents.sac:SAC",
 }
+# Variants: another algorithm with the config field that takes its group switched on ("auto" unless given).
+_VARIANTS: dict[str, str] = {"tdmpc-aug": "tdmpc", "sac-aug": "sac"}
+# The config field a group goes to (``NAME:GROUP`` on the command line).
+_GROUP_FIELDS: dict[str, str] = {"eq-tdmpc": "group", "tdmpc-aug": "augment", "sac-aug": "augment"}
 
 
 def agent_class(name: str) -> type:
-    """The agent class registered under ``name`` (imports its module)."""
-    if name not in _REGISTRY:
+    """The agent class registered under ``name`` (imports its module); a variant's is its algorithm's."""
+    if name not in ALGOS:
         raise ValueError(f"unknown algo {name!r}; allowed: {', '.join(ALGOS)}")
-    module, cls = _REGISTRY[name].split(":")
+    module, cls = _REGISTRY[_VARIANTS.get(name, name)].split(":")
     return getattr(importlib.import_module(module), cls)
+
+
+def group_field(name: str) -> str | None:
+    """The config field that takes the group of algo ``name`` (``eq-tdmpc``: group; ``*-aug``: augment), or None."""
+    if name not in ALGOS:
+        raise ValueError(f"unknown algo {name!r}; allowed: {', '.join(ALGOS)}")
+    return _GROUP_FIELDS.get(name)
 
 
 def algo_name(cls: type) -> str:
@@ -57,6 +68,9 @@ def config_fields(name: str) -> list[str]:
 def make(name: str, env: gym.Env, preset: str = "cpu", seed: int = 0, **overrides: Any) -> Any:
     """Create agent ``name`` for ``env`` with ``preset`` and per-field ``overrides`` (strings are coerced).
 
+    ``tdmpc-aug`` and ``sac-aug`` are ``tdmpc`` and ``sac`` with replay augmentation: ``augment=<group>``,
+    ``"auto"`` unless given (the saved agent is a ``tdmpc`` / ``sac`` with that field set).
+
     Raises ValueError for an unknown algo, preset or override name (listing the allowed ones).
     """
     from agents.config import resolve_config
@@ -66,6 +80,11 @@ def make(name: str, env: gym.Env, preset: str = "cpu", seed: int = 0, **override
         raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
     if "seed" in overrides:
         raise ValueError("pass seed as make(..., seed=...), not as an override")
+    if name in _VARIANTS:
+        key = _GROUP_FIELDS[name]
+        overrides = {**overrides, key: overrides.get(key, "auto")}
+        if not overrides[key]:
+            raise ValueError(f"{name} needs a group: give {key}=<group> or leave it out for 'auto'")
     config = resolve_config(cls.config_class, cls.PRESETS, preset, {**overrides, "seed": seed})
     return cls(env, config)
 
@@ -80,4 +99,4 @@ def load(path: str | Path, env: gym.Env) -> Any:
     return agent_class(ckpt["algo"])._from_checkpoint(ckpt, env)
 
 
-__all__ = ["ALGOS", "PRESETS", "make", "load", "config_fields", "agent_class", "algo_name"]
+__all__ = ["ALGOS", "PRESETS", "make", "load", "config_fields", "agent_class", "algo_name", "group_field"]

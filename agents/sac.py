@@ -24,6 +24,7 @@ import torch
 
 from agents import runtime
 from agents.config import RunConfig, config_from_dict
+from agents.groups import require_symmetry
 from agents.tdmpc.agent import _atomic_torch_save, check_spaces, max_episode_steps
 
 CHECKPOINT_FORMAT = 1
@@ -46,6 +47,7 @@ class SACConfig(RunConfig):
     target_entropy: str = "auto"
     net_arch: str = "256,256"  # hidden sizes of actor and critics
     log_every: int = 0  # also log every log_every env steps (0: only at episode ends)
+    augment: str = ""  # replay augmentation by a group of the env's symmetry ("auto": its default); "" off
 
     def validate(self) -> None:
         """Raise ValueError for values SB3 cannot run with."""
@@ -151,13 +153,29 @@ class SAC:
         from stable_baselines3 import SAC as SB3SAC
 
         c = self.config
-        return SB3SAC(
+        model = SB3SAC(
             "MlpPolicy", env, learning_rate=c.learning_rate, buffer_size=c.buffer_size,
             learning_starts=c.learning_starts, batch_size=c.batch_size, tau=c.tau, gamma=c.gamma,
             train_freq=c.train_freq, gradient_steps=c.gradient_steps, ent_coef=c._number_or_auto("ent_coef"),
             target_entropy=c._number_or_auto("target_entropy"),
             policy_kwargs={"net_arch": c.hidden_sizes()}, seed=c.seed, device=c.device, verbose=0,
+            **self._replay_buffer_args(env),
         )
+        if c.augment:
+            c.augment = model.replay_buffer.group  # as the buffer resolved it ("auto" -> a name)
+        return model
+
+    def _replay_buffer_args(self, env: gym.Env) -> dict[str, Any]:
+        """SB3's replay buffer arguments: the augmenting buffer with ``config.augment``, else SB3's default."""
+        c = self.config
+        if not c.augment:
+            return {}
+        from agents.augmented_replay import AugmentedReplayBuffer
+
+        sym = require_symmetry(getattr(env.unwrapped, "symmetry", None), self.obs_dim, self.act_dim,
+                               f"augment={c.augment!r}")
+        return {"replay_buffer_class": AugmentedReplayBuffer,
+                "replay_buffer_kwargs": {"symmetry": sym, "group": c.augment}}
 
     @property
     def env_steps(self) -> int:
@@ -249,6 +267,12 @@ class SAC:
         """The policy's action: its mean in eval mode, else a sample (from the caller's global RNG)."""
         a, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=eval_mode)
         return np.asarray(a, dtype=np.float32)
+
+    def probe_policy(self, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """The deterministic policy (its mean action) as ``policy(obs, rho_act)`` for
+        ``gmdp_envs.policy_equivariance(noise_frame=True)``; it has no noise, so ``rho_act`` and ``seed``
+        are unused, and it draws from no RNG."""
+        return lambda obs, rho_act: self.act(obs, eval_mode=True)
 
     def evaluate(self, env: gym.Env, n_episodes: int, seed: int) -> list[float]:
         """Returns of ``n_episodes`` full episodes with the deterministic policy (env seeds seed, seed+1, ...)."""

@@ -43,6 +43,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v
+
+
 def _steps(text: str) -> int:
     """Positive integer; accepts 1e5 and 100_000."""
     try:
@@ -77,14 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="--set rule: key=value goes to every selected algorithm whose config has "
                               "the key;\nan unknown key for all selected algorithms is an error. Values are "
                               "typed by the\nagent's config (non-numeric for a number is an error). "
-                              "Use --algos eq-tdmpc:O for\nthe group, --seeds for the seed, --preset for "
+                              "Use --algos eq-tdmpc:O (or tdmpc-aug:O) for\nthe group, --seeds for the seed, --preset for "
                               "the preset.\n\nDefaults per preset: steps "
                               + ", ".join(f"{k} {v:,}" for k, v in DEFAULT_STEPS.items())
                               + "; eval episodes "
                               + ", ".join(f"{k} {v}" for k, v in DEFAULT_EVAL_EPISODES.items())
                               + "; eval every steps/10.")
     r.add_argument("--algos", required=True,
-                   help="comma list; a group per eq algorithm as NAME:GROUP, e.g. eq-tdmpc:O,eq-tdmpc:I,tdmpc")
+                   help="comma list; a group per eq or aug algorithm as NAME:GROUP, e.g. "
+                        "eq-tdmpc:O,tdmpc-aug:O,sac-aug:O,tdmpc")
     r.add_argument("--envs", required=True, help="comma list of env ids (see `gmdp-bench list`)")
     seeds = r.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
@@ -95,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="config override (repeatable); see the rule below")
     r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default steps/10)")
     r.add_argument("--eval-episodes", type=_positive_int, help="episodes per evaluation")
+    r.add_argument("--probe-states", type=_non_negative_int, default=4, metavar="N",
+                   help="states of each evaluation at which the policy's equivariance gap is measured "
+                        "(default 4; 0: no probe)")
     r.add_argument("--out", required=True, metavar="DIR", help="results directory (created if needed)")
     r.add_argument("--workers", type=_positive_int, default=1, help="parallel runs (local launcher; default 1)")
     r.add_argument("--threads", type=_positive_int, default=1,
@@ -144,7 +158,7 @@ def cmd_list() -> int:
     print("Algorithms:")
     for a in spec.algo_names():
         try:
-            takes = " (takes a group: NAME:GROUP)" if "group" in spec.config_fields(a) else ""
+            takes = " (takes a group: NAME:GROUP)" if spec.group_field(a) and spec.config_fields(a) else ""
         except SpecError as ex:
             takes = f" (unavailable: {ex})"
         print(f"  {a}{takes}")
@@ -162,7 +176,7 @@ def _check_existing(specs: list, out: Path) -> None:
         meta = RunFiles(out / sp.run_id).read_meta()
         if not meta:
             continue
-        for key in ("eval_every", "eval_episodes"):
+        for key in ("eval_every", "eval_episodes", "probe_states"):
             if meta.get(key) is not None and meta[key] != getattr(sp, key):
                 raise SpecError(f"run {sp.run_id} in {out} was started with {key.replace('_', '-')} "
                                 f"{meta[key]}, not {getattr(sp, key)}; use another --out or the same value")
@@ -179,7 +193,7 @@ def cmd_run(a: argparse.Namespace) -> int:
             raise SpecError("--address only applies to --launcher ray")
         threads = a.threads
         specs = spec.build_sweep(a.algos, a.envs, a.seeds, a.seed_list, a.preset, a.steps, a.eval_every,
-                                 a.eval_episodes, a.sets, threads)
+                                 a.eval_episodes, a.sets, threads, a.probe_states)
         _check_existing(specs, out)
     except SpecError as e:
         return _fail(str(e))

@@ -25,6 +25,17 @@ def _fmt_int(n: float | None) -> str:
     return "—" if n is None or not np.isfinite(n) else f"{int(n):,}"
 
 
+def _probe_summary(df: pd.DataFrame, env: str, label: str, step: int | None) -> dict[str, object]:
+    """Equivariance probe at the final step: mean over seeds of its mean, max over seeds of its max, group."""
+    at = df[(df["env"] == env) & (df["label"] == label) & (df["env_step"] == step)]
+    per_seed = at.drop_duplicates("seed").dropna(subset=["equivariance_mean"])
+    if not len(per_seed):
+        return {"equivariance": np.nan, "equivariance_max": np.nan, "probe_group": None}
+    return {"equivariance": float(per_seed["equivariance_mean"].mean()),
+            "equivariance_max": float(per_seed["equivariance_max"].max()),
+            "probe_group": ",".join(sorted(set(per_seed["equivariance_group"].astype(str))))}
+
+
 def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAULT_REPS,
               seed: int = 0) -> pd.DataFrame:
     """Summary rows of ``env``: one per label, with the report's columns (numbers, not strings)."""
@@ -54,7 +65,8 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                "steps_to_80": None,
                "wall_s": float(r["wall_s"].astype(float).mean()) if len(r) else np.nan,
                "steps_per_s": float(r["steps_per_s"].astype(float).mean()) if len(r) else np.nan,
-               "params": float(r["params"].astype(float).mean()) if len(r) else np.nan}
+               "params": float(r["params"].astype(float).mean()) if len(r) else np.nan,
+               **_probe_summary(df, env, lb, final_step.get(lb))}
         if lb in finals:
             x = finals[lb][:, None]  # (runs, 1 task)
             _seeded(seed)
@@ -80,21 +92,26 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
              "Score = return / 1000, mean over the final evaluation's episodes, then over seeds; 95% CI by "
              f"stratified bootstrap over seeds (rliable, {reps} reps, seed {seed}). IQM over seeds. "
              f"Steps to {THRESHOLD:.0%}: first eval step where the seed-mean score reaches {THRESHOLD:.0%} "
-             "of the best final score in that env. Wall time and steps/s are per run (mean over seeds).", ""]
+             "of the best final score in that env. Wall time and steps/s are per run (mean over seeds). "
+             "Equivariance: |pi(rho_S(g) s) - rho_A(g) pi(s)| at the final evaluation, over every element of the "
+             "group named and a few visited states: mean over seeds of its mean / max over seeds of its max.",
+             ""]
     for env in sorted(runs["env"].dropna().unique()):
         t = env_table(df, runs, env, reps, seed)
         lines += [f"## {env}", "",
                   "| algorithm | runs (done/failed) | final step | score [95% CI] | IQM | steps to 80% "
-                  "| wall time | steps/s | params |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| wall time | steps/s | params | equivariance mean / max (group) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for r in t.itertuples(index=False):
             score = ("—" if not np.isfinite(r.score)
                      else f"{r.score:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]")
             iqm = "—" if not np.isfinite(r.iqm) else f"{r.iqm:.3f}"
             sps = "—" if not np.isfinite(r.steps_per_s) else f"{r.steps_per_s:.1f}"
+            eqv = ("—" if not np.isfinite(r.equivariance)
+                   else f"{r.equivariance:.2g} / {r.equivariance_max:.2g} ({r.probe_group})")
             lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
                          f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | {_fmt_duration(r.wall_s)} | "
-                         f"{sps} | {_fmt_int(r.params)} |")
+                         f"{sps} | {_fmt_int(r.params)} | {eqv} |")
         lines.append("")
     failed = runs[runs["status"] == "failed"]
     if len(failed):

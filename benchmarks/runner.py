@@ -1,9 +1,10 @@
 """One run of a sweep: make (or resume) the agent, learn in chunks, checkpoint, evaluate, record.
 
 Order per chunk (``eval_every`` env steps): ``learn`` -> append train rows -> save checkpoint -> evaluate
--> write eval rows (idempotent by env_step). A process killed anywhere resumes from the last checkpoint;
-since agents resume bit-exactly and evaluation uses its own RNG derived from (seed, env_step), the resumed
-run records the same eval curve as an uninterrupted one.
+-> probe the policy's equivariance (:mod:`benchmarks.probe`) -> write eval rows (idempotent by env_step).
+A process killed anywhere resumes from the last checkpoint; since agents resume bit-exactly and evaluation
+and probe use their own RNG derived from (seed, env_step), the resumed run records the same eval curve as
+an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.spec import RunSpec
 from benchmarks.store import RunFiles, RunLock, RunLocked
 
@@ -177,8 +179,10 @@ def _base_meta(spec: RunSpec) -> dict[str, Any]:
     return {"run_id": spec.run_id, "algo": spec.algo, "group": spec.group, "label": spec.label,
             "env": spec.env, "seed": spec.seed, "preset": spec.preset, "overrides": dict(spec.overrides),
             "steps": spec.steps, "eval_every": spec.eval_every, "eval_episodes": spec.eval_episodes,
+            "probe_states": spec.probe_states,
             "status": "pending", "env_steps": 0, "attempts": 0, "created_at": _now(),
-            "timings": {"learn_s": 0.0, "eval_s": 0.0, "save_s": 0.0, "setup_s": 0.0, "total_s": 0.0}}
+            "timings": {"learn_s": 0.0, "eval_s": 0.0, "probe_s": 0.0, "save_s": 0.0, "setup_s": 0.0,
+                        "total_s": 0.0}}
 
 
 def _execute_locked(spec: RunSpec, files: RunFiles,
@@ -195,7 +199,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                                            "resumed_from": None, "host": socket.gethostname()})
     files.write_meta(meta)
     timings = meta.setdefault("timings", {})
-    for k in ("learn_s", "eval_s", "save_s", "setup_s", "total_s"):
+    for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s"):
         timings.setdefault(k, 0.0)
     t_attempt = time.perf_counter()
     last_total = 0.0
@@ -229,7 +233,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
 
         _ensure_env_registered(spec.env)
         env = gym.make(spec.env)
-        eval_env = gym.make(spec.env)
+        eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
         if not have_ckpt and files.dir.joinpath("checkpoint.pt.old").exists():
             os.replace(files.dir / "checkpoint.pt.old", files.checkpoint_path)  # crash mid dir-replace
             have_ckpt = True
@@ -320,6 +324,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
 def _evaluate(agent: Any, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, meta: dict[str, Any],
               timings: dict[str, float], progress: dict[str, Any]) -> None:
     t0 = time.perf_counter()
+    eval_env.clear()
     returns = [float(r) for r in agent.evaluate(eval_env, spec.eval_episodes, seed=eval_seed(spec.seed, step))]
     if len(returns) != spec.eval_episodes:
         raise RuntimeError(f"agent.evaluate returned {len(returns)} returns, expected {spec.eval_episodes}")
@@ -327,7 +332,11 @@ def _evaluate(agent: Any, eval_env: Any, spec: RunSpec, files: RunFiles, step: i
     if bad:
         raise NonFiniteLoss(f"non-finite eval return {bad[0]} at env_step {step}")
     timings["eval_s"] += time.perf_counter() - t0
-    files.put_eval(step, returns, wall_time=time.time())
+    t0 = time.perf_counter()
+    gap = probe(agent, spec.algo, eval_env, pick_states(eval_env.states, spec.probe_states),
+                seed=eval_seed(spec.seed, step))
+    timings["probe_s"] += time.perf_counter() - t0
+    files.put_eval(step, returns, wall_time=time.time(), probe=gap)
     meta["last_eval"] = float(np.mean(returns))
     progress["last_eval"] = meta["last_eval"]
     progress["env_step"] = step

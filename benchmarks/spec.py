@@ -6,8 +6,9 @@ Rule for ``--set key=value`` (repeatable): the override goes to every selected a
 ``key`` (``agents.config_fields``); algorithms without it run without it (and their run ids do not change).
 A key that no selected algorithm has is an error. The value is converted to the field's declared type
 by the agents package (int, float, bool, str, optional); a value that does not convert, e.g. a
-non-numeric value for a float, or one the config rejects (a negative batch size), is an error. ``group``, ``seed`` and ``preset`` are not settable this
-way: use ``--algos eq-tdmpc:O``, ``--seeds`` / ``--seed-list`` and ``--preset``.
+non-numeric value for a float, or one the config rejects (a negative batch size), is an error. ``group``,
+``augment``, ``seed`` and ``preset`` are not settable this way: use ``--algos eq-tdmpc:O`` / ``tdmpc-aug:O``,
+``--seeds`` / ``--seed-list`` and ``--preset``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any, Mapping, Sequence
 from benchmarks.store import algo_label, run_id
 
 # Keys with their own flag; --set must not shadow them (the run id and the agent's seed would disagree).
-RESERVED_KEYS = ("group", "seed", "preset")
+RESERVED_KEYS = ("group", "augment", "seed", "preset")
 # Default training length and eval protocol per preset (overridable by --steps/--eval-every/--eval-episodes).
 DEFAULT_STEPS = {"paper": 500_000, "cpu": 100_000, "smoke": 2_000}
 DEFAULT_EVAL_EPISODES = {"paper": 10, "cpu": 5, "smoke": 1}
@@ -36,7 +37,7 @@ class SpecError(ValueError):
 
 @dataclass(frozen=True)
 class AlgoSpec:
-    """One ``--algos`` entry: algorithm name and optional symmetry group (``eq-tdmpc:O``)."""
+    """One ``--algos`` entry: algorithm name and optional symmetry group (``eq-tdmpc:O``, ``tdmpc-aug:O``)."""
 
     name: str
     group: str | None = None
@@ -61,6 +62,7 @@ class RunSpec:
     eval_every: int = 200
     eval_episodes: int = 1
     threads: int = 1
+    probe_states: int = 4  # states of each evaluation the equivariance probe uses (0: no probe)
 
     @property
     def label(self) -> str:
@@ -74,10 +76,10 @@ class RunSpec:
                       self.preset, self.overrides)
 
     def agent_overrides(self) -> dict[str, Any]:
-        """Keyword overrides for ``agents.make`` (the group is an override of the eq config)."""
+        """Keyword overrides for ``agents.make`` (the group goes to the algorithm's group field)."""
         ov = dict(self.overrides)
         if self.group is not None:
-            ov["group"] = self.group
+            ov[group_field(self.algo)] = self.group
         return ov
 
     def to_dict(self) -> dict[str, Any]:
@@ -103,6 +105,11 @@ def algo_names() -> tuple[str, ...]:
 def preset_names() -> tuple[str, ...]:
     """Presets known to ``agents.make``."""
     return tuple(_agents().PRESETS)
+
+
+def group_field(algo: str) -> str | None:
+    """The config field that takes ``algo``'s group (``eq-tdmpc``: group, ``*-aug``: augment), or None."""
+    return _agents().group_field(algo)
 
 
 @lru_cache(maxsize=None)
@@ -170,7 +177,7 @@ def _algos_with_groups() -> list[str]:
     out = []
     for a in algo_names():
         try:
-            if "group" in config_fields(a):
+            if group_field(a) is not None and config_fields(a):
                 out.append(a)
         except SpecError:  # an algorithm whose module does not import: not one to suggest
             pass
@@ -192,7 +199,7 @@ def parse_algos(text: str) -> list[AlgoSpec]:
         name, _, group = item.partition(":")
         if name not in known:
             raise SpecError(f"unknown algorithm {name!r}; allowed: {', '.join(known)}")
-        if group and "group" not in config_fields(name):
+        if group and group_field(name) is None:
             raise SpecError(f"algorithm {name!r} takes no symmetry group (got {item!r}); "
                             f"groups go with: {', '.join(_algos_with_groups()) or 'none installed'}")
         if ":" in item and not group:
@@ -241,8 +248,8 @@ def parse_set_items(items: Sequence[str]) -> dict[str, str]:
         if not eq or not key or not key.isidentifier():
             raise SpecError(f"--set expects key=value with a config field name as key, got {item!r}")
         if key in RESERVED_KEYS:
-            flag = {"group": "--algos eq-tdmpc:<group>", "seed": "--seeds/--seed-list",
-                    "preset": "--preset"}[key]
+            flag = {"group": "--algos eq-tdmpc:<group>", "augment": "--algos tdmpc-aug:<group> or sac-aug:<group>",
+                    "seed": "--seeds/--seed-list", "preset": "--preset"}[key]
             raise SpecError(f"--set {key}=... is not allowed; use {flag}")
         if key in out:
             raise SpecError(f"--set {key} given twice")
@@ -257,7 +264,7 @@ def _resolve(algo: AlgoSpec, preset: str, overrides: Mapping[str, Any]) -> Any:
     cls = _agents().agent_class(algo.name)
     ov = dict(overrides)
     if algo.group is not None:
-        ov["group"] = algo.group
+        ov[group_field(algo.name)] = algo.group
     cfg = resolve_config(cls.config_class, cls.PRESETS, preset, ov)
     if hasattr(cfg, "validate"):
         cfg.validate()
@@ -324,7 +331,8 @@ def check_out_dir(path: str | os.PathLike[str]) -> Path:
 
 def build_sweep(algos: str, envs: str, n_seeds: int | None = None, seed_list: str | None = None,
                 preset: str = "cpu", steps: int | None = None, eval_every: int | None = None,
-                eval_episodes: int | None = None, sets: Sequence[str] = (), threads: int = 1) -> list[RunSpec]:
+                eval_episodes: int | None = None, sets: Sequence[str] = (), threads: int = 1,
+                probe_states: int = 4) -> list[RunSpec]:
     """Validate every input and return the sweep's runs (cross product algo x env x seed)."""
     presets = preset_names()
     if preset not in presets:
@@ -346,5 +354,7 @@ def build_sweep(algos: str, envs: str, n_seeds: int | None = None, seed_list: st
         raise SpecError(f"--eval-episodes must be >= 1, got {n_eps}")
     if threads < 1:
         raise SpecError(f"--threads must be >= 1, got {threads}")
-    return [RunSpec(a.name, a.group, e, s, preset, typed[a], n_steps, every, n_eps, threads)
+    if probe_states < 0:
+        raise SpecError(f"--probe-states must be >= 0, got {probe_states}")
+    return [RunSpec(a.name, a.group, e, s, preset, typed[a], n_steps, every, n_eps, threads, probe_states)
             for a in algo_specs for e in env_list for s in seeds]

@@ -3,7 +3,8 @@
 Layout of a sweep directory::
 
     DIR/<run id>/run.json        resolved config, versions, git commit, host, status, timings, env spec
-    DIR/<run id>/eval.csv        env_step, episode, return, wall_time (one row per evaluation episode)
+    DIR/<run id>/eval.csv        env_step, episode, return, wall_time (one row per evaluation episode), and
+                                 the equivariance probe of the evaluation (runs from before it lack them)
     DIR/<run id>/train.csv       the agent's log dicts (one row per dict)
     DIR/<run id>/checkpoint.pt   ``agent.save`` of the last finished chunk (for resume)
     DIR/<run id>/progress.json   live progress for the sweep's progress bars
@@ -38,6 +39,9 @@ PROGRESS_JSON = "progress.json"
 LOCK_FILE = ".lock"
 
 EVAL_COLUMNS = ("env_step", "episode", "return", "wall_time")
+#: eval.csv columns of the equivariance probe (benchmarks.probe), the same on every row of an evaluation:
+#: mean and max of |pi(rho_S(g) s) - rho_A(g) pi(s)| and the group they are over (empty without a probe).
+PROBE_COLUMNS = ("equivariance_mean", "equivariance_max", "equivariance_group")
 # Statuses a run.json can hold. "running" is only trusted while the run's lock is held.
 STATUSES = ("pending", "running", "partial", "done", "failed")
 
@@ -246,8 +250,11 @@ class RunFiles:
         """eval.csv (empty frame with the eval columns if absent)."""
         return read_csv(self.eval_path, EVAL_COLUMNS)
 
-    def put_eval(self, env_step: int, returns: Sequence[float], wall_time: float) -> None:
+    def put_eval(self, env_step: int, returns: Sequence[float], wall_time: float,
+                 probe: Mapping[str, Any] | None = None) -> None:
         """Record the eval episodes of ``env_step``, replacing any earlier rows of that step.
+
+        ``probe``: the evaluation's :data:`PROBE_COLUMNS` values (repeated on each of its rows), or None.
 
         Idempotent by env_step: a crash after the checkpoint but before (or during) this write reruns the
         evaluation on resume and lands in exactly the same rows, never a duplicate or a gap.
@@ -257,7 +264,8 @@ class RunFiles:
         new = pd.DataFrame({"env_step": [int(env_step)] * len(returns),
                             "episode": list(range(len(returns))),
                             "return": [float(r) for r in returns],
-                            "wall_time": [float(wall_time)] * len(returns)})
+                            "wall_time": [float(wall_time)] * len(returns),
+                            **{c: [(probe or {}).get(c)] * len(returns) for c in PROBE_COLUMNS}})
         df = pd.concat([old, new], ignore_index=True) if len(old) else new
         atomic_write_csv(self.eval_path, df.sort_values(["env_step", "episode"], kind="stable"))
 
@@ -398,7 +406,8 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
     """All eval episodes under ``root`` as one long-format DataFrame.
 
     Columns: run_id, algo, group, label, env, seed, preset, overrides, status, env_step, episode,
-    return, score (= return / 1000, the suite's maximum return), wall_time. One row per eval episode.
+    return, score (= return / 1000, the suite's maximum return), wall_time, and the :data:`PROBE_COLUMNS`
+    (NaN where an evaluation has no probe, e.g. in runs from before it). One row per eval episode.
     Runs without evaluations contribute no rows (see :func:`load_runs` for every run).
     """
     runs = load_runs(root)
@@ -407,11 +416,11 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
         ev = RunFiles(Path(r.path)).read_eval()
         if not len(ev):
             continue
-        ev = ev.copy()
+        ev = ev.reindex(columns=[*ev.columns, *(c for c in PROBE_COLUMNS if c not in ev)])
         for c in META_COLUMNS:
             ev[c] = getattr(r, c)
         frames.append(ev)
-    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "wall_time"]
+    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "wall_time", *PROBE_COLUMNS]
     if not frames:
         return pd.DataFrame(columns=cols)
     df = pd.concat(frames, ignore_index=True)
@@ -419,6 +428,7 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
     df["episode"] = df["episode"].astype("int64")
     df["return"] = df["return"].astype("float64")
     df["seed"] = df["seed"].astype("int64")
+    df[list(PROBE_COLUMNS[:2])] = df[list(PROBE_COLUMNS[:2])].astype("float64")
     df["score"] = df["return"] / 1000.0
     return df[cols].sort_values(["env", "label", "seed", "env_step", "episode"], kind="stable",
                                 ignore_index=True)

@@ -28,6 +28,8 @@ from gmdp_envs._headless import choose_gl_backend
 choose_gl_backend()  # before any env module imports dm_control
 
 
+from gmdp_envs.equivariance_probe import EquivarianceGap, policy_equivariance
+from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.groups import FiniteGroup, finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
@@ -36,11 +38,14 @@ __all__ = [
     "ENV_IDS",
     "PARAMETRIC_ENV_IDS",
     "KINDS",
+    "EquivarianceGap",
     "Field",
     "FiniteGroup",
     "GeometricSymmetry",
+    "GroupMatrices",
     "finite_group",
     "make_fields",
+    "policy_equivariance",
 ]
 
 _MAX_EPISODE_STEPS = 1000

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
 
 __all__ = ["KINDS", "Field", "make_fields", "GeometricSymmetry", "escnn_group", "escnn_standard_matrix"]
@@ -216,6 +217,10 @@ class GeometricSymmetry:
     def rho_act_group(self, name: str) -> np.ndarray:
         """``(order, act_dim, act_dim)``: :meth:`rho_act` of every element of ``group(name)``, in its order."""
         return np.stack([self.rho_act(g) for g in self.group(name).elements])
+
+    def group_matrices(self, name: str) -> GroupMatrices:
+        """Both stacks of group ``name`` and batched transforms by one element per row (replay augmentation)."""
+        return GroupMatrices.of(self, name)
 
     # ------------------------------------------------------------------ finite groups
     def available_groups(self) -> list[str]:

@@ -20,7 +20,6 @@ are printed when the agent is made.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from agents.groups import require_symmetry, resolve_group
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
@@ -46,11 +46,6 @@ from .networks import (
 )
 
 __all__ = ["EqTDMPC", "EqTDMPCConfig", "EQ_PRESETS", "resolve_group"]
-
-# Groups tried, in order, by group="auto": the paper's choices (D8 in 2D when exact, else the largest
-# exact dihedral group; the icosahedral group in 3D).
-_AUTO_2D = ("D8", "D4", "D2", "D1")
-_AUTO_3D = ("I", "O")
 
 # Which config flag switches which component.
 _FLAG = {"encoder": "eq_encoder", "dynamics": "eq_dynamics", "reward": "eq_reward", "q1": "eq_q", "q2": "eq_q",
@@ -98,30 +93,6 @@ class EqTDMPCConfig(TDMPCConfig):
 
 #: Same presets as TD-MPC (the equivariance options keep their defaults).
 EQ_PRESETS: dict[str, dict[str, Any]] = {k: dict(v) for k, v in TDMPC_PRESETS.items()}
-
-
-def resolve_group(symmetry: Any, name: str) -> str:
-    """Validate ``name`` for ``symmetry`` (``"auto"`` picks the default); warn when it is only approximate.
-
-    Raises ValueError listing ``symmetry.available_groups()`` for an unknown name.
-    """
-    if name == "auto":
-        for cand in (_AUTO_2D if symmetry.dim == 2 else _AUTO_3D):
-            if symmetry.is_exact(cand):
-                return cand
-        return "D4" if symmetry.dim == 2 else "O"
-    try:
-        symmetry.group(name)
-    except ValueError:
-        raise ValueError(f"unknown group {name!r} for this env; available: {', '.join(symmetry.available_groups())}"
-                         " (or 'auto')") from None
-    if not symmetry.is_exact(name):
-        warnings.warn(
-            f"group {name} is not a symmetry of this env (its exact group is {symmetry.exact_group}): "
-            f"the {name}-equivariant agent is only approximately matched to the task",
-            stacklevel=3,
-        )
-    return name
 
 
 def fourier_supports(group: Any) -> bool:
@@ -176,12 +147,7 @@ class EqTDMPC(TDMPC):
         if self._eq is not None:
             return self._eq
         c = self.config
-        sym = self.symmetry
-        if sym is None:
-            raise ValueError("eq-tdmpc needs an env with a symmetry (env.unwrapped.symmetry); this env has none")
-        if (sym.obs_dim, sym.act_dim) != (self.obs_dim, self.act_dim):
-            raise ValueError(f"env symmetry is for obs/act dims {(sym.obs_dim, sym.act_dim)}, "
-                             f"env spaces are {(self.obs_dim, self.act_dim)}")
+        sym = require_symmetry(self.symmetry, self.obs_dim, self.act_dim, "eq-tdmpc")
         name = resolve_group(sym, c.group)
         c.group = name  # record the resolved group with the run
         G, obs_type, act_type = sym.to_escnn(name)

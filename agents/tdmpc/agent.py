@@ -31,6 +31,7 @@ from torch import Tensor, nn
 
 from agents import runtime
 from agents.config import config_from_dict
+from agents.groups import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
@@ -103,7 +104,8 @@ class TDMPC:
         self.optim = torch.optim.Adam(self.model.parameters(), lr=config.lr, foreach=True)
         self.pi_optim = torch.optim.Adam(self.model.components["pi"].parameters(), lr=config.lr, foreach=True)
         self.buffer = EpisodeReplayBuffer(self.obs_dim, self.act_dim, config.horizon, config.max_buffer_size,
-                                          config.per_alpha, config.per_beta, config.per_eps)
+                                          config.per_alpha, config.per_beta, config.per_eps,
+                                          augment=self._augmentation())
 
         seeds = np.random.SeedSequence(config.seed).generate_state(2, dtype=np.uint64)
         self._gen = torch.Generator().manual_seed(int(seeds[0]))
@@ -124,6 +126,18 @@ class TDMPC:
         self._env_snapshot: dict[str, Tensor] | None = None  # exact (float64) simulator state, if the env has one
         self._needs_restore = False
         self._last_metrics: dict[str, float] = {}
+
+    def _augmentation(self) -> Any:
+        """The group matrices replay sequences are augmented with (``config.augment``), or None.
+
+        Resolves the group (``"auto"``, the inexact-group warning) and records the resolved name.
+        """
+        c = self.config
+        if not c.augment:
+            return None
+        sym = require_symmetry(self.symmetry, self.obs_dim, self.act_dim, f"augment={c.augment!r}")
+        c.augment = resolve_group(sym, c.augment, consequence=AUGMENT_CONSEQUENCE)
+        return sym.group_matrices(c.augment)
 
     # ----------------------------------------------------------------- seams for the equivariant agent
     def _build_components(self) -> dict[str, nn.Module]:
@@ -154,14 +168,19 @@ class TDMPC:
     def _obs_tensor(self, obs: Any) -> torch.Tensor:
         return torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
 
+    def _draw_noise(self, gen: torch.Generator) -> PlanNoise:
+        """The noise of one plan at the current horizon, drawn from ``gen``."""
+        c = self.config
+        return PlanNoise.draw(c.iterations, self.horizon_now(), c.num_samples,
+                              num_pi_trajs(c.mixture_coef, c.num_samples), self.act_dim, gen)
+
     def _plan(self, obs: Any, eval_mode: bool, prev_mean: torch.Tensor | None,
-              gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """One call of the planner with noise drawn from ``gen``: (action on CPU, new mean)."""
+              gen: torch.Generator | PlanNoise) -> tuple[torch.Tensor, torch.Tensor]:
+        """One call of the planner with noise drawn from ``gen`` (or given): (action on CPU, new mean)."""
         c = self.config
         H, P = self.horizon_now(), num_pi_trajs(c.mixture_coef, c.num_samples)
         transforms = self._act_transforms()
-        K = 1 if transforms is None else int(transforms.shape[0])
-        noise = PlanNoise.draw(c.iterations, H, c.num_samples, P, self.act_dim, gen)
+        noise = self._draw_noise(gen) if isinstance(gen, torch.Generator) else gen
         if self.device.type != "cpu":
             noise = PlanNoise(*(t.to(self.device) for t in dataclasses.astuple(noise)))
         result = plan(
@@ -184,6 +203,22 @@ class TDMPC:
         a, self._act_prev_mean = self._plan(obs, eval_mode, None if first_step else self._act_prev_mean,
                                             self._act_gen)
         return a.numpy()
+
+    def probe_policy(self, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """The eval-mode planner with its randomness fixed, for ``gmdp_envs.policy_equivariance(noise_frame=True)``.
+
+        ``policy(obs, rho_act)`` plans from ``obs`` (no warm start) with one draw of planning noise made from
+        ``seed``, every action-shaped entry mapped by ``rho_act`` (A, A). It draws nothing from the agent's
+        generators and changes none of its state: probing changes neither training nor evaluation.
+        """
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([int(seed), 2]).generate_state(1)[0]))
+        noise = self._draw_noise(gen)
+
+        def policy(obs: np.ndarray, rho_act: np.ndarray) -> np.ndarray:
+            rho = torch.tensor(np.asarray(rho_act, dtype=np.float32))
+            return self._plan(obs, True, None, noise.map_actions(rho))[0].numpy()
+
+        return policy
 
     # ----------------------------------------------------------------- the TD-MPC update
     @torch.no_grad()

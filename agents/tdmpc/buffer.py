@@ -6,6 +6,9 @@ episode. Invalid starts have priority 0, so they are never sampled (TD-MPC v1 ma
 episode the same way). New starts get the current maximum priority; sampling is proportional to
 priority**alpha with importance weights (N p)^-beta / max, as in TD-MPC v1.
 The ring grows by doubling up to ``capacity`` so that small runs stay small in memory and in checkpoints.
+With ``augment`` (a group's stacked matrices), every sampled sequence is transformed by its own group element:
+the observations, actions and next observations of all its steps alike (rewards are invariant); the priorities
+stay with the stored starts.
 """
 
 from __future__ import annotations
@@ -22,11 +25,13 @@ class EpisodeReplayBuffer:
     _KEYS = ("obs", "action", "reward", "next_obs", "terminated", "t", "priority")
 
     def __init__(self, obs_dim: int, act_dim: int, horizon: int, capacity: int,
-                 alpha: float = 0.6, beta: float = 0.4, eps: float = 1e-6) -> None:
+                 alpha: float = 0.6, beta: float = 0.4, eps: float = 1e-6, augment: Any = None) -> None:
+        """``augment``: a :class:`gmdp_envs.GroupMatrices` (``symmetry.group_matrices(name)``) or None."""
         if capacity < 2 * horizon:
             raise ValueError(f"capacity must be >= 2*horizon ({2 * horizon}), got {capacity}")
         self.obs_dim, self.act_dim, self.horizon = int(obs_dim), int(act_dim), int(horizon)
         self.capacity, self.alpha, self.beta, self.eps = int(capacity), float(alpha), float(beta), float(eps)
+        self.augment = augment
         self.size = 0  # slots filled
         self.ptr = 0  # next slot to write
         self._t_next = 0  # step index within the current episode of the next transition
@@ -89,7 +94,9 @@ class EpisodeReplayBuffer:
 
         Returns ``obs`` (B, obs_dim) at the start, and for t < horizon: ``action`` (H, B, act_dim),
         ``reward`` (H, B, 1), ``next_obs`` (H, B, obs_dim), ``terminated`` (H, B, 1); plus ``idxs`` (B,)
-        and importance ``weights`` (B,).
+        and importance ``weights`` (B,). With ``augment``, sequence b is transformed by element ``elements[b]``
+        (also returned), drawn uniformly from ``generator`` after the starts; a group of one element draws
+        nothing, so that it samples exactly what no augmentation samples.
         """
         if not self.can_sample():
             raise ValueError("the replay buffer holds no complete sequence yet")
@@ -99,7 +106,7 @@ class EpisodeReplayBuffer:
         weights = (self.size * probs[idxs]) ** (-self.beta)
         weights = (weights / weights.max()).float()
         steps = (idxs[None, :] + torch.arange(self.horizon)[:, None]) % self.capacity  # (H, B)
-        return {
+        batch = {
             "obs": self._obs[idxs],
             "action": self._action[steps],
             "reward": self._reward[steps].unsqueeze(-1),
@@ -108,6 +115,14 @@ class EpisodeReplayBuffer:
             "idxs": idxs,
             "weights": weights,
         }
+        if self.augment is not None:
+            order = self.augment.order
+            k = (torch.randint(order, (batch_size,), generator=generator) if order > 1
+                 else torch.zeros(batch_size, dtype=torch.long))
+            moved = self.augment.transform(k.numpy(), batch["obs"].numpy(), batch["action"].numpy(),
+                                           batch["next_obs"].numpy())
+            batch.update(zip(("obs", "action", "next_obs"), map(torch.from_numpy, moved)), elements=k)
+        return batch
 
     def update_priorities(self, idxs: Tensor, priorities: Tensor) -> None:
         """Set new priorities (TD-MPC: the rho-weighted L1 TD error) of sampled starts."""

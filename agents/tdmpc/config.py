@@ -49,6 +49,7 @@ class TDMPCConfig(RunConfig):
     per_alpha: float = 0.6
     per_beta: float = 0.4
     per_eps: float = 1e-6
+    augment: str = ""  # replay augmentation by a group of the env's symmetry ("auto": its default); "" off
     update_freq: int = 2  # EMA of the target every update_freq updates
     tau: float = 0.01
     # architecture
@@ -78,6 +79,8 @@ class TDMPCConfig(RunConfig):
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.max_buffer_size < 2 * self.horizon:
             raise ValueError(f"max_buffer_size must be >= 2*horizon, got {self.max_buffer_size}")
+        if not isinstance(self.augment, str):
+            raise ValueError(f"augment must be a group name, 'auto' or '' (off), got {self.augment!r}")
         if not 0.0 < self.min_std <= self.max_std:
             raise ValueError(f"need 0 < min_std <= max_std, got {self.min_std}, {self.max_std}")
 

@@ -1,0 +1,81 @@
+"""Choosing a finite group of an env's symmetry for an agent: checks, ``"auto"``, and the inexact-group warning.
+
+Shared by every agent that uses a group (eq-tdmpc's equivariance, tdmpc's and sac's replay augmentation,
+the SB3 replay buffer); it reads ``env.unwrapped.symmetry`` without importing :mod:`gmdp_envs`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["resolve_group", "default_group", "require_symmetry", "AUGMENT_CONSEQUENCE"]
+
+#: How the inexact-group warning of replay augmentation ends (tdmpc's and the SB3 buffer's).
+AUGMENT_CONSEQUENCE = "augmented transitions under {name} are only approximately transitions of the task"
+
+# Groups tried, in order, by "auto": the paper's choices (D8 in 2D when exact, else the largest exact
+# dihedral group; the icosahedral group in 3D).
+_AUTO_2D = ("D8", "D4", "D2", "D1")
+_AUTO_3D = ("I", "O")
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def _caller_stacklevel(skip_dirs: Sequence[str]) -> int:
+    """``stacklevel`` for a ``warnings.warn`` in the function calling this one that names the first frame
+    outside ``agents`` and ``skip_dirs`` (the user's code rather than the library's)."""
+    prefixes = (_PACKAGE_DIR, *skip_dirs)
+    level, frame = 2, sys._getframe(2)  # level 1: our caller's line; 2: the frame that called it
+    while frame is not None and frame.f_code.co_filename.startswith(prefixes):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def resolve_group(symmetry: Any, name: str,
+                  consequence: str = "the {name}-equivariant agent is only approximately matched to the task",
+                  skip_dirs: Sequence[str] = ()) -> str:
+    """Validate ``name`` for ``symmetry`` (``"auto"`` picks the default); warn when it is only approximate.
+
+    The warning ends with ``consequence`` (``{name}`` is filled in) and points at the first caller outside
+    this package and ``skip_dirs`` (folders whose code calls on the user's behalf, e.g. stable-baselines3).
+
+    Raises ValueError listing ``symmetry.available_groups()`` for an unknown name.
+    """
+    if name == "auto":
+        for cand in (_AUTO_2D if symmetry.dim == 2 else _AUTO_3D):
+            if symmetry.is_exact(cand):
+                return cand
+        return "D4" if symmetry.dim == 2 else "O"
+    try:
+        symmetry.group(name)
+    except ValueError:
+        raise ValueError(f"unknown group {name!r} for this env; available: {', '.join(symmetry.available_groups())}"
+                         " (or 'auto')") from None
+    if not symmetry.is_exact(name):
+        warnings.warn(
+            f"group {name} is not a symmetry of this env (its exact group is {symmetry.exact_group}): "
+            + consequence.format(name=name),
+            stacklevel=_caller_stacklevel(skip_dirs),
+        )
+    return name
+
+
+def default_group(symmetry: Any) -> str:
+    """The group ``"auto"`` stands for (2D: D8 if exact, else the largest exact D_N; 3D: I if exact)."""
+    return resolve_group(symmetry, "auto")
+
+
+def require_symmetry(symmetry: Any, obs_dim: int, act_dim: int, who: str) -> Any:
+    """``symmetry`` if it exists and describes observations of ``obs_dim`` and actions of ``act_dim``.
+
+    ``who`` names what needs it in the one-line ValueError otherwise (``"eq-tdmpc"``, ``"augment='O'"``).
+    """
+    if symmetry is None:
+        raise ValueError(f"{who} needs an env with a symmetry (env.unwrapped.symmetry); this env has none")
+    if (symmetry.obs_dim, symmetry.act_dim) != (obs_dim, act_dim):
+        raise ValueError(f"env symmetry is for obs/act dims {(symmetry.obs_dim, symmetry.act_dim)}, "
+                         f"env spaces are {(obs_dim, act_dim)}")
+    return symmetry
