@@ -265,7 +265,7 @@ class RunFiles:
                             "episode": list(range(len(returns))),
                             "return": [float(r) for r in returns],
                             "wall_time": [float(wall_time)] * len(returns),
-                            **{c: [(probe or {}).get(c)] * len(returns) for c in PROBE_COLUMNS}})
+                            **{c: [probe.get(c)] * len(returns) for c in PROBE_COLUMNS if probe}})
         df = pd.concat([old, new], ignore_index=True) if len(old) else new
         atomic_write_csv(self.eval_path, df.sort_values(["env_step", "episode"], kind="stable"))
 

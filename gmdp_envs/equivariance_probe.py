@@ -24,7 +24,7 @@ import numpy as np
 __all__ = ["EquivarianceGap", "policy_equivariance"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # an array field: no elementwise-ambiguous ==
 class EquivarianceGap:
     """Result of :func:`policy_equivariance`.
 

@@ -4,6 +4,9 @@ TD3 training on a GMDP task, and its input checks."""
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -126,3 +129,17 @@ def test_inexact_group_warns_at_the_user_line_past_sb3() -> None:
         SAC("MlpPolicy", env, device="cpu", replay_buffer_class=AugmentedReplayBuffer,
             replay_buffer_kwargs={"symmetry": env.unwrapped.symmetry, "group": "D8"})
     assert [w.filename for w in rec] == [__file__]
+
+
+def test_example_script_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    path = Path(__file__).resolve().parents[2] / "examples" / "sb3_augmented_replay.py"
+    spec = importlib.util.spec_from_file_location("sb3_augmented_replay", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    gaps = module.main(["--steps", "150", "--algo", "td3", "--probe-states", "3"])
+    out = capsys.readouterr().out
+    assert "td3 + AugmentedReplayBuffer" in out and "under I" in out
+    assert set(gaps) == {"ReplayBuffer", "AugmentedReplayBuffer"}
+    assert all(g.group == "I" and g.n_states == 3 and np.isfinite(g.mean) for g in gaps.values())
+    with pytest.raises(SystemExit):
+        module.parse_args(["--env", "CartPole-v1"])

@@ -13,12 +13,16 @@ ENV = "GMDP/PointMass2D-v0"
 
 
 def test_names() -> None:
-    assert agents.ALGOS == ("tdmpc", "eq-tdmpc", "sac")
+    assert agents.ALGOS == ("tdmpc", "eq-tdmpc", "sac", "tdmpc-aug", "sac-aug")
     assert agents.PRESETS == ("paper", "cpu", "smoke")
     fields = agents.config_fields("tdmpc")
     assert {"preset", "seed", "action_repeat", "horizon", "num_samples", "mlp_dim"} <= set(fields)
     assert "net_arch" in agents.config_fields("sac")
     assert agents.algo_name(agents.agent_class("tdmpc")) == "tdmpc"
+    # The augmentation variants are tdmpc and sac with their group field set (saved under those names).
+    assert agents.agent_class("tdmpc-aug") is agents.agent_class("tdmpc")
+    assert agents.config_fields("sac-aug") == agents.config_fields("sac")
+    assert [agents.group_field(a) for a in agents.ALGOS] == [None, "group", None, "augment", "augment"]
 
 
 @pytest.mark.parametrize("algo", ["tdmpc", "sac"])

@@ -25,6 +25,9 @@ BAD_INPUTS = [
     ({"envs": "GMDP/NoSuchEnv-v0"}, (), "unknown env 'GMDP/NoSuchEnv-v0'"),
     ({"algos": "tdmpc:O"}, (), "takes no symmetry group"),
     ({"algos": "eq-tdmpc:D4"}, (), "unknown group 'D4'"),  # a 2D group on a 3D task
+    ({"algos": "sac-aug:D4"}, (), "unknown group 'D4'"),
+    ({}, ("--set", "augment=O"), "--algos tdmpc-aug:<group>"),
+    ({}, ("--probe-states", "-1"), "non-negative integer"),
     ({}, ("--preset", "fast"), "unknown preset 'fast'"),
     ({}, ("--set", "no_such_key=1"), "unknown --set key 'no_such_key'"),
     ({}, ("--set", "lr=abc"), "lr"),
@@ -107,6 +110,23 @@ def test_eq_group_parsed_into_label() -> None:
     assert runs[0].run_id.startswith("eq-tdmpc-O__")
 
 
+def test_aug_group_goes_to_the_augment_field() -> None:
+    runs = spec.build_sweep("tdmpc-aug:O,sac-aug:O,sac-aug", ENV3D, 1, None, "smoke", 800, 400, 1)
+    assert [(r.algo, r.group, r.label) for r in runs] == [("tdmpc-aug", "O", "tdmpc-aug-O"),
+                                                         ("sac-aug", "O", "sac-aug-O"), ("sac-aug", None, "sac-aug")]
+    assert runs[0].agent_overrides() == {"augment": "O"} and runs[2].agent_overrides() == {}
+    assert runs[0].run_id.startswith("tdmpc-aug-O__") and runs[0].probe_states == 4
+    with pytest.raises(spec.SpecError, match="takes no symmetry group.*eq-tdmpc, tdmpc-aug, sac-aug"):
+        spec.build_sweep("sac:O", ENV3D)
+    with pytest.raises(spec.SpecError, match="--set augment=... is not allowed; use --algos tdmpc-aug:<group>"):
+        spec.build_sweep("tdmpc", ENV3D, sets=["augment=O"])
+    with pytest.raises(spec.SpecError, match="unknown group 'D4' for GMDP/PointMass3D-1ball-v0"):
+        spec.build_sweep("tdmpc-aug:D4", ENV3D)
+    with pytest.raises(spec.SpecError, match="--probe-states must be >= 0"):
+        spec.build_sweep("tdmpc", ENV3D, probe_states=-1)
+    assert spec.build_sweep("tdmpc", ENV3D, probe_states=0)[0].probe_states == 0
+
+
 def test_help_and_list_via_console_script() -> None:
     env = {**os.environ, "MUJOCO_GL": "egl"}
     exe = [sys.executable, "-m", "benchmarks.cli"]
@@ -117,8 +137,10 @@ def test_help_and_list_via_console_script() -> None:
     assert "--set rule" in r.stdout and "--launcher" in r.stdout
     r = subprocess.run(exe + ["list"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
-    for needle in (ENV3D, "GMDP/PointMass2D-v0", "O(3)", "Ih", "D4", "tdmpc", "eq-tdmpc", "smoke", "paper"):
+    for needle in (ENV3D, "GMDP/PointMass2D-v0", "O(3)", "Ih", "D4", "tdmpc", "eq-tdmpc", "smoke", "paper",
+                   "tdmpc-aug (takes a group", "sac-aug (takes a group"):
         assert needle in r.stdout
+    assert "  sac\n" in r.stdout  # plain sac takes none
 
 
 def test_status_plot_report_on_missing_dir(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -112,3 +112,28 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     assert cells[5] in ("1,000", "2,000", "3,000")
     t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
     assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]
+
+
+def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: Path) -> None:
+    for algo, group, gaps in (("eq-tdmpc", "O", [(0.0, 0.0), (2e-7, 5e-7)]), ("tdmpc", None, [(0.3, 0.9), (0.5, 1.1)])):
+        for seed, (mean, mx) in enumerate(gaps):
+            f = RunFiles(tmp_path / f"{algo}_{seed}")
+            f.dir.mkdir()
+            f.write_meta({"algo": algo, "group": group, "env": ENVS[0], "seed": seed, "preset": "cpu",
+                          "overrides": {}, "status": "done", "env_steps": 2000, "steps": 2000})
+            f.put_eval(1000, [10.0], wall_time=0.0,
+                       probe={"equivariance_mean": 9.0, "equivariance_max": 9.0, "equivariance_group": "I"})
+            f.put_eval(2000, [20.0], wall_time=0.0,
+                       probe={"equivariance_mean": mean, "equivariance_max": mx,
+                              "equivariance_group": group or "I"})
+    text = report.render(tmp_path, reps=50, seed=0)
+    assert "equivariance mean / max (group)" in text
+    cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
+             for ln in text.splitlines() if ln.startswith("| eq-tdmpc-O") or ln.startswith("| tdmpc")}
+    assert cells["eq-tdmpc-O"][9] == "1e-07 / 5e-07 (O)"  # mean over seeds of the mean, max of the max
+    assert cells["tdmpc"][9] == "0.4 / 1.1 (I)"
+    # Runs from before the probe (no columns in eval.csv) show a dash.
+    for p in tmp_path.glob("tdmpc_*/eval.csv"):
+        p.write_text("env_step,episode,return,wall_time\n2000,0,20.0,0.0\n")
+    row = next(ln for ln in report.render(tmp_path, reps=50).splitlines() if ln.startswith("| tdmpc"))
+    assert row.rstrip().endswith("| — |")

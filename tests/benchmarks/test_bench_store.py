@@ -176,3 +176,24 @@ def test_labels_show_only_overrides_that_tell_variants_apart(tmp_path: Path) -> 
         f.write_meta(m)
     labels = store.load_runs(tmp_path).set_index("run_id")["label"].to_dict()
     assert labels == {"a": "eq-tdmpc-O[eq_pi=True]", "b": "eq-tdmpc-O[eq_pi=False]", "c": "tdmpc", "d": "tdmpc"}
+
+
+def test_probe_columns_round_trip_and_old_runs_still_load(tmp_path: Path) -> None:
+    new, old = RunFiles(tmp_path / "new"), RunFiles(tmp_path / "old")
+    for f, seed in ((new, 0), (old, 1)):
+        f.dir.mkdir()
+        f.write_meta(_meta(f.dir.name, seed=seed))
+    probe = {"equivariance_mean": 1e-7, "equivariance_max": 3e-7, "equivariance_group": "O"}
+    new.put_eval(500, [1.0, 2.0], wall_time=0.0, probe=probe)
+    new.put_eval(1000, [3.0, 4.0], wall_time=0.0)  # an evaluation without a probe
+    # A run folder from before the probe: eval.csv without its columns.
+    old.eval_path.write_text("env_step,episode,return,wall_time\n500,0,5.0,0.0\n")
+    df = store.load(tmp_path)
+    assert list(df.columns[-3:]) == list(store.PROBE_COLUMNS) and len(df) == 5
+    got = df[df["run_id"] == "new"].set_index(["env_step", "episode"])
+    assert got.loc[(500, 1), "equivariance_mean"] == 1e-7 and got.loc[(500, 0), "equivariance_group"] == "O"
+    assert pd.isna(got.loc[(1000, 0), "equivariance_max"])
+    assert df.loc[df["run_id"] == "old", "equivariance_mean"].isna().all()
+    assert df["equivariance_mean"].dtype == "float64"
+    new.put_eval(500, [1.5, 2.5], wall_time=0.0, probe=probe)  # still idempotent by step
+    assert new.read_eval()["env_step"].tolist() == [500, 500, 1000, 1000]

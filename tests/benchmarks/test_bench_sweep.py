@@ -65,6 +65,11 @@ def test_sweep_store_contents(sweep: Path) -> None:
     assert meta["env_spec"]["id"] == ENV3D and meta["param_counts"]["total"] > 0
     eq = runs[runs["label"] == "eq-tdmpc-O"].iloc[0]
     assert json.loads((Path(eq["path"]) / "run.json").read_text())["config"]["group"] == "O"
+    # Every evaluation has its equivariance probe: under its own group for eq-tdmpc, the default for tdmpc.
+    assert df["equivariance_mean"].notna().all() and (df["equivariance_max"] >= df["equivariance_mean"]).all()
+    assert set(df.groupby("label")["equivariance_group"].unique().map(tuple)) == {("O",), ("I",)}
+    assert df.loc[df["label"] == "eq-tdmpc-O", "equivariance_max"].max() < 1e-4
+    assert meta["timings"]["probe_s"] > 0 and meta["probe_states"] == 4
     train = RunFiles(Path(runs["path"][0])).read_train()
     assert train["env_step"].is_monotonic_increasing and train["env_step"].max() == 600
     assert {"consistency_loss", "steps_per_s"} <= set(train)
@@ -108,11 +113,12 @@ def test_report(sweep: Path) -> None:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[1] == "2 (2/0)" and cells[2] == "600"
         assert "[" in cells[3] and cells[7] != "—" and int(cells[8].replace(",", "")) > 0
+        assert cells[9].endswith("(O)" if row.startswith("| eq-tdmpc-O") else "(I)"), cells[9]
 
 
-def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
+def _eval_returns(run_dir: Path) -> list[tuple[int, float, float]]:
     ev = pd.read_csv(run_dir / "eval.csv")
-    return list(zip(ev["env_step"].tolist(), ev["return"].tolist()))
+    return list(zip(ev["env_step"].tolist(), ev["return"].tolist(), ev["equivariance_mean"].tolist()))
 
 
 @pytest.mark.slow
@@ -144,7 +150,7 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
     resumed = json.loads((killed / ref_run.name / "run.json").read_text())
     assert resumed["status"] == "done" and resumed["attempts"] == 2
     assert resumed["history"][-1]["resumed_from"] >= 300
-    assert [s for s, _ in _eval_returns(ref_run)] == [300, 600]
+    assert [s for s, *_ in _eval_returns(ref_run)] == [300, 600]
     assert _eval_returns(killed / ref_run.name) == _eval_returns(ref_run)
     # the redone chunk left no duplicate or missing training rows
     cols = ["env_step", "consistency_loss"]
