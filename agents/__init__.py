@@ -36,18 +36,21 @@ _VARIANTS: dict[str, str] = {"tdmpc-aug": "tdmpc", "sac-aug": "sac"}
 _GROUP_FIELDS: dict[str, str] = {"eq-tdmpc": "group", "tdmpc-aug": "augment", "sac-aug": "augment"}
 
 
-def agent_class(name: str) -> type:
-    """The agent class registered under ``name`` (imports its module); a variant's is its algorithm's."""
+def _check_algo(name: str) -> None:
     if name not in ALGOS:
         raise ValueError(f"unknown algo {name!r}; allowed: {', '.join(ALGOS)}")
+
+
+def agent_class(name: str) -> type:
+    """The agent class registered under ``name`` (imports its module); a variant's is its algorithm's."""
+    _check_algo(name)
     module, cls = _REGISTRY[_VARIANTS.get(name, name)].split(":")
     return getattr(importlib.import_module(module), cls)
 
 
 def group_field(name: str) -> str | None:
     """The config field that takes the group of algo ``name`` (``eq-tdmpc``: group; ``*-aug``: augment), or None."""
-    if name not in ALGOS:
-        raise ValueError(f"unknown algo {name!r}; allowed: {', '.join(ALGOS)}")
+    _check_algo(name)
     return _GROUP_FIELDS.get(name)
 
 

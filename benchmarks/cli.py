@@ -47,7 +47,7 @@ def _non_negative_int(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
-        v = -1
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
     return v
@@ -87,8 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="--set rule: key=value goes to every selected algorithm whose config has "
                               "the key;\nan unknown key for all selected algorithms is an error. Values are "
                               "typed by the\nagent's config (non-numeric for a number is an error). "
-                              "Use --algos eq-tdmpc:O (or tdmpc-aug:O) for\nthe group, --seeds for the seed, --preset for "
-                              "the preset.\n\nDefaults per preset: steps "
+                              "Use --algos eq-tdmpc:O (or tdmpc-aug:O) for\nthe group, --seeds for the seed, "
+                              "--preset for the preset.\n\nDefaults per preset: steps "
                               + ", ".join(f"{k} {v:,}" for k, v in DEFAULT_STEPS.items())
                               + "; eval episodes "
                               + ", ".join(f"{k} {v}" for k, v in DEFAULT_EVAL_EPISODES.items())

@@ -177,7 +177,7 @@ def _algos_with_groups() -> list[str]:
     out = []
     for a in algo_names():
         try:
-            if group_field(a) is not None and config_fields(a):
+            if group_field(a) is not None and config_fields(a):  # config_fields: its module imports
                 out.append(a)
         except SpecError:  # an algorithm whose module does not import: not one to suggest
             pass

@@ -8,8 +8,9 @@ Subclasses (the equivariant agent) override only:
   evaluated (g-augmentation), or None.
 
 All randomness is drawn from torch Generators owned by the agent: ``_gen`` (training: seed actions,
-replay sampling, the policy noise of the update, planning noise) and ``_act_gen`` (calls of ``act`` from
-outside, so that they never disturb training). ``evaluate`` uses a generator made from its ``seed``.
+replay sampling and its augmentation, the policy noise of the update, planning noise) and ``_act_gen``
+(calls of ``act`` from outside, so that they never disturb training). ``evaluate`` uses a generator made
+from its ``seed``, ``probe_policy`` another one.
 """
 
 from __future__ import annotations
