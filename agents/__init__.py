@@ -8,8 +8,7 @@
 
 Agent classes are imported lazily so that ``import agents`` stays cheap (no escnn / SB3 import).
 Every agent class provides ``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict),
-``__init__(env, config)`` and ``_from_checkpoint(ckpt, env)``; ``probe_policy(seed)`` (its eval-mode policy
-with fixed noise, for ``gmdp_envs.policy_equivariance``) gives gmdp-bench its equivariance column.
+``__init__(env, config)`` and ``_from_checkpoint(ckpt, env)``.
 """
 
 from __future__ import annotations

@@ -24,7 +24,6 @@ import torch
 
 from agents import runtime
 from agents.config import RunConfig, config_from_dict
-from agents.groups import require_symmetry
 from agents.tdmpc.agent import _atomic_torch_save, check_spaces, max_episode_steps
 
 CHECKPOINT_FORMAT = 1
@@ -171,6 +170,7 @@ class SAC:
         if not c.augment:
             return {}
         from agents.augmented_replay import AugmentedReplayBuffer
+        from agents.groups import require_symmetry
 
         sym = require_symmetry(getattr(env.unwrapped, "symmetry", None), self.obs_dim, self.act_dim,
                                f"augment={c.augment!r}")

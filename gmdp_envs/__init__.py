@@ -15,6 +15,10 @@ Importing this package registers every task with Gymnasium::
 | GMDP/PointMass3D-1ball-small-v0     | O(3)        | 1 ball in 3D, target 0.02             |
 | GMDP/PointMass3D-v0                 | O(3)        | parametric: n_balls, target_size      |
 
+For any agent: ``symmetry.group_matrices(name)`` (a :class:`GroupMatrices`: stacked representation
+matrices and batched transforms, e.g. for replay augmentation) and :func:`policy_equivariance` (how far a
+policy is from equivariant).
+
 The env modules (and dm_control/MuJoCo) load only when an env is made; this package never
 imports torch or escnn.
 """

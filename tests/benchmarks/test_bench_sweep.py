@@ -116,9 +116,14 @@ def test_report(sweep: Path) -> None:
         assert cells[9].endswith("(O)" if row.startswith("| eq-tdmpc-O") else "(I)"), cells[9]
 
 
-def _eval_returns(run_dir: Path) -> list[tuple[int, float, float]]:
+def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
     ev = pd.read_csv(run_dir / "eval.csv")
-    return list(zip(ev["env_step"].tolist(), ev["return"].tolist(), ev["equivariance_mean"].tolist()))
+    return list(zip(ev["env_step"].tolist(), ev["return"].tolist()))
+
+
+def _eval_probes(run_dir: Path) -> list[tuple[int, float, float]]:
+    ev = pd.read_csv(run_dir / "eval.csv")
+    return list(zip(ev["env_step"].tolist(), ev["equivariance_mean"].tolist(), ev["equivariance_max"].tolist()))
 
 
 @pytest.mark.slow
@@ -150,8 +155,9 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
     resumed = json.loads((killed / ref_run.name / "run.json").read_text())
     assert resumed["status"] == "done" and resumed["attempts"] == 2
     assert resumed["history"][-1]["resumed_from"] >= 300
-    assert [s for s, *_ in _eval_returns(ref_run)] == [300, 600]
+    assert [s for s, _ in _eval_returns(ref_run)] == [300, 600]
     assert _eval_returns(killed / ref_run.name) == _eval_returns(ref_run)
+    assert _eval_probes(killed / ref_run.name) == _eval_probes(ref_run)  # the probe resumes exactly too
     # the redone chunk left no duplicate or missing training rows
     cols = ["env_step", "consistency_loss"]
     pd.testing.assert_frame_equal(pd.read_csv(killed / ref_run.name / "train.csv")[cols],
