@@ -15,6 +15,10 @@ Importing this package registers every task with Gymnasium::
 | GMDP/PointMass3D-1ball-small-v0     | O(3)        | 1 ball in 3D, target 0.02             |
 | GMDP/PointMass3D-v0                 | O(3)        | parametric: n_balls, target_size      |
 
+For any agent: ``symmetry.group_matrices(name)`` (a :class:`GroupMatrices`: stacked representation
+matrices and batched transforms, e.g. for replay augmentation) and :func:`policy_equivariance` (how far a
+policy is from equivariant).
+
 The env modules (and dm_control/MuJoCo) load only when an env is made; this package never
 imports torch or escnn.
 """
@@ -28,6 +32,8 @@ from gmdp_envs._headless import choose_gl_backend
 choose_gl_backend()  # before any env module imports dm_control
 
 
+from gmdp_envs.equivariance_probe import EquivarianceGap, policy_equivariance
+from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.groups import FiniteGroup, finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
@@ -36,11 +42,14 @@ __all__ = [
     "ENV_IDS",
     "PARAMETRIC_ENV_IDS",
     "KINDS",
+    "EquivarianceGap",
     "Field",
     "FiniteGroup",
     "GeometricSymmetry",
+    "GroupMatrices",
     "finite_group",
     "make_fields",
+    "policy_equivariance",
 ]
 
 _MAX_EPISODE_STEPS = 1000

@@ -68,6 +68,11 @@ def test_sweep_store_contents(sweep: Path) -> None:
     assert meta["env_spec"]["id"] == ENV3D and meta["param_counts"]["total"] > 0
     eq = runs[runs["label"] == "eq-tdmpc-O"].iloc[0]
     assert json.loads((Path(eq["path"]) / "run.json").read_text())["config"]["group"] == "O"
+    # Every evaluation has its equivariance probe: under its own group for eq-tdmpc, the default for tdmpc.
+    assert df["equivariance_mean"].notna().all() and (df["equivariance_max"] >= df["equivariance_mean"]).all()
+    assert set(df.groupby("label")["equivariance_group"].unique().map(tuple)) == {("O",), ("I",)}
+    assert df.loc[df["label"] == "eq-tdmpc-O", "equivariance_max"].max() < 1e-4
+    assert meta["timings"]["probe_s"] > 0 and meta["probe_states"] == 4
     train = RunFiles(Path(runs["path"][0])).read_train()
     assert train["env_step"].is_monotonic_increasing and train["env_step"].max() == 600
     assert {"consistency_loss", "steps_per_s"} <= set(train)
@@ -111,11 +116,17 @@ def test_report(sweep: Path) -> None:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[1] == "2 (2/0)" and cells[2] == "600"
         assert "[" in cells[3] and cells[7] != "—" and int(cells[8].replace(",", "")) > 0
+        assert cells[9].endswith("(O)" if row.startswith("| eq-tdmpc-O") else "(I)"), cells[9]
 
 
 def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
     ev = pd.read_csv(run_dir / "eval.csv")
     return list(zip(ev["env_step"].tolist(), ev["return"].tolist()))
+
+
+def _eval_probes(run_dir: Path) -> list[tuple[int, float, float]]:
+    ev = pd.read_csv(run_dir / "eval.csv")
+    return list(zip(ev["env_step"].tolist(), ev["equivariance_mean"].tolist(), ev["equivariance_max"].tolist()))
 
 
 @pytest.mark.slow
@@ -149,6 +160,7 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
     assert resumed["history"][-1]["resumed_from"] >= 300
     assert [s for s, _ in _eval_returns(ref_run)] == [300, 600]
     assert _eval_returns(killed / ref_run.name) == _eval_returns(ref_run)
+    assert _eval_probes(killed / ref_run.name) == _eval_probes(ref_run)  # the probe resumes exactly too
     # the redone chunk left no duplicate or missing training rows
     cols = ["env_step", "consistency_loss"]
     pd.testing.assert_frame_equal(pd.read_csv(killed / ref_run.name / "train.csv")[cols],
