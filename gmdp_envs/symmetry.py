@@ -277,10 +277,12 @@ class GeometricSymmetry:
         ``dihedral_group(N)`` (flip ``y -> -y``), ``O`` -> ``octa_group()``, ``Oh`` -> ``full_octa_group()``,
         ``I`` -> ``ico_group()``, ``Ih`` -> ``full_ico_group()``; escnn has no ``T`` (ValueError). Each field
         gets one representation, in field order: O(d)'s trivial, determinant, standard and determinant-twisted
-        standard representations restricted to ``G``. Imports escnn; the first build of a group may take
-        seconds (escnn caches its bases on disk).
+        standard representations restricted to ``G``. Imports escnn (the ``gmdp[escnn]`` extra; ImportError
+        naming it if missing); the first build of a group may take seconds (escnn caches its bases on disk).
         """
         self.group(name)  # validate the name before importing escnn
+        _subgroup_id(self.dim, name)  # and refuse T, which escnn lacks, whether or not escnn is installed
+        _require_escnn("GeometricSymmetry.to_escnn")
         from escnn import nn  # noqa: PLC0415 - lazy on purpose, see module docstring
 
         G, reps = _escnn_build(self.dim, name)
@@ -364,9 +366,18 @@ def escnn_standard_matrix(group: Any, element: Any) -> np.ndarray:
 
 def escnn_group(name: str, dim: int) -> Any:
     """The escnn group for the finite group ``name`` in ``dim`` (2D ``"C{N}"``, ``"D{N}"``; 3D ``"O"``, ``"Oh"``,
-    ``"I"``, ``"Ih"``). Imports escnn."""
+    ``"I"``, ``"Ih"``). Imports escnn (the ``gmdp[escnn]`` extra)."""
     finite_group(name, dim)  # validate
+    _require_escnn("escnn_group")
     return _escnn_build(dim, name)[0]
+
+
+def _require_escnn(what: str) -> None:
+    """ImportError in one line, naming the extra to install, when escnn is missing."""
+    try:
+        import escnn  # noqa: F401, PLC0415
+    except ImportError:
+        raise ImportError(f"{what} needs escnn, which is not installed: pip install 'gmdp[escnn]'") from None
 
 
 @functools.lru_cache(maxsize=None)

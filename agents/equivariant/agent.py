@@ -19,6 +19,7 @@ are printed when the agent is made.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import warnings
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ from agents.tdmpc.agent import TDMPC
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, build_components
 
-from .fourier import check_fourier_group
+from . import irreps
 from .mlp import BACKENDS
 from .networks import (
     COMPONENT_KINDS,
@@ -65,9 +66,10 @@ class EqTDMPCConfig(TDMPCConfig):
         group: finite group name accepted by ``env.unwrapped.symmetry.group`` (2D: ``D4``, ``D8``, ``C8``...;
             3D: ``O``, ``I``, ``Oh``, ``Ih``), or ``"auto"`` (2D: D8 if exact else the largest exact D_N;
             3D: I). Resolved at construction and recorded in the agent's config.
-        backend: equivariant MLP backend, ``"escnn"`` (dense), ``"fourier"`` (irrep basis: the same function
-            class, several times faster) or ``"auto"`` (fourier where G has only real-type irreps, as D_N, O, I,
-            Oh, Ih do; else escnn). Resolved at construction and recorded in the agent's config.
+        backend: equivariant MLP backend, ``"escnn"`` (dense; needs the ``gmdp[escnn]`` extra), ``"fourier"``
+            (irrep basis computed with numpy: the same function class, several times faster) or ``"auto"``
+            (fourier where G has only real-type irreps, as D_N, O, I, Oh, Ih do, without importing escnn; else
+            escnn). Resolved at construction and recorded in the agent's config.
         eq_encoder, eq_dynamics, eq_reward, eq_q, eq_pi: make that component equivariant (False: plain MLP
             on the flat vectors, the paper's ablations).
         latent_fields: regular fields of the latent; 0: ``round(latent_dim / sqrt(|G|))``.
@@ -124,10 +126,13 @@ def resolve_group(symmetry: Any, name: str) -> str:
     return name
 
 
-def fourier_supports(group: Any) -> bool:
-    """Whether the fourier backend handles ``group`` (finite, only real-type irreps)."""
+def fourier_supports(symmetry: Any, name: str) -> bool:
+    """Whether the fourier backend handles the finite group ``name`` of ``symmetry`` (only real-type irreps).
+
+    Builds the group's irreps with numpy (cached); never imports escnn.
+    """
     try:
-        check_fourier_group(group)
+        irreps.irrep_group(symmetry.group(name))
     except ValueError:
         return False
     return True
@@ -172,7 +177,7 @@ class EqTDMPC(TDMPC):
 
     # ----------------------------------------------------------------- setup shared by the seams
     def _setup_equivariance(self) -> dict[str, Any]:
-        """Resolve the group and build the escnn spaces once (the seams are called from TDMPC.__init__)."""
+        """Resolve the group and backend and build their spaces once (the seams are called from TDMPC.__init__)."""
         if self._eq is not None:
             return self._eq
         c = self.config
@@ -184,16 +189,25 @@ class EqTDMPC(TDMPC):
                              f"env spaces are {(self.obs_dim, self.act_dim)}")
         name = resolve_group(sym, c.group)
         c.group = name  # record the resolved group with the run
-        G, obs_type, act_type = sym.to_escnn(name)
         if c.backend == "auto":
-            c.backend = "fourier" if fourier_supports(G) else "escnn"  # record the resolved backend too
+            c.backend = "fourier" if fourier_supports(sym, name) else "escnn"  # record the resolved backend too
+        if c.backend == "fourier":  # numpy-built group and field representations
+            G, obs_type, act_type = irreps.from_symmetry(sym, name)
+            elements = list(G.elements)  # element indices, the identity first
+            mats = [G.standard_matrix(e) for e in elements]
+        else:
+            from .escnn_mlp import ESCNN_MISSING
+
+            if importlib.util.find_spec("escnn") is None:
+                raise ImportError(ESCNN_MISSING)
+            G, obs_type, act_type = sym.to_escnn(name)
+            elements = list(G.elements)
+            # Identity first, so that candidate block 0 of g-augmentation is the plain candidate set.
+            elements.sort(key=lambda e: e != G.identity)
+            mats = [sym.escnn_standard_matrix(G, e) for e in elements]
         order = int(G.order())
         n_lat = c.latent_fields or default_latent_fields(c.latent_dim, order)
         spaces = make_spaces(G, obs_type, act_type, n_lat)
-        elements = list(G.elements)
-        # Identity first, so that candidate block 0 of g-augmentation is the plain candidate set.
-        elements.sort(key=lambda e: e != G.identity)
-        mats = [sym.escnn_standard_matrix(G, e) for e in elements]
         rho_act = np.stack([sym.rho_act(g) for g in mats])
         self._eq = {"name": name, "group": G, "spaces": spaces, "elements": elements, "rho_act": rho_act,
                     "rho_obs": np.stack([sym.rho_obs(g) for g in mats])}
@@ -201,7 +215,7 @@ class EqTDMPC(TDMPC):
 
     @property
     def eq_spaces(self) -> EqSpaces:
-        """The escnn group and representations the agent is built on."""
+        """The group and representations the agent is built on (escnn's or numpy's, per backend)."""
         return self._setup_equivariance()["spaces"]
 
     def group_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -23,7 +23,11 @@ from torch import nn
 
 from agents.equivariant.mlp import tdmpc_init_scale
 
-__all__ = ["EscnnMLP", "RegularLayerNorm", "as_fields"]
+__all__ = ["EscnnMLP", "RegularLayerNorm", "as_fields", "ESCNN_MISSING"]
+
+#: The one-line error when escnn is not installed.
+ESCNN_MISSING = ("backend='escnn' needs escnn, which is not installed: pip install 'gmdp[escnn]' "
+                 "(or use backend='fourier' / 'auto', which need no escnn, for D_N, O, I, Oh and Ih)")
 
 
 def as_fields(repr_or_fields) -> list:
@@ -119,8 +123,11 @@ class EscnnMLP(nn.Module):
     ) -> None:
         super().__init__()
         # escnn is heavy; import it only when an equivariant network is actually built.
-        from escnn import gspaces
-        from escnn import nn as enn
+        try:
+            from escnn import gspaces
+            from escnn import nn as enn
+        except ImportError:
+            raise ImportError(ESCNN_MISSING) from None
 
         hidden_fields = [int(h) for h in hidden_fields]
         if any(h < 1 for h in hidden_fields):

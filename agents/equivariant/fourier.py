@@ -1,6 +1,6 @@
 """G-equivariant MLP on regular-representation fields, computed in the irrep (Fourier) basis.
 
-Same function class, bases and parameter count as :class:`agents.equivariant.escnn_mlp.EscnnMLP`
+Same function class and parameter count as :class:`agents.equivariant.escnn_mlp.EscnnMLP`
 (escnn ``nn.Linear`` layers, regular hidden fields, pointwise ELU), but each linear layer is applied
 block-diagonally in the isotypic basis instead of as a dense expanded matrix. By Schur's lemma an
 equivariant map between representations made of real-type irreps is, in the irrep basis, one
@@ -17,7 +17,11 @@ innermost, ``(|G|, c, B)`` in the group basis. The isotypic basis is ordered
 * each irrep block is a contiguous ``(d, d c, B)`` tensor, multiplied by its weight in one
   ``bmm`` (the weight expanded with stride 0 over ``d``) without transposes.
 
-Inputs and outputs that are direct sums (``escnn.group.directsum``, e.g. ``latent + action``) are
+Groups and representations are :mod:`agents.equivariant.irreps` objects, computed with numpy from
+the env's symmetry (no escnn). Inputs and outputs are in their representation's own basis (for a
+field, the env's layout; for a regular field, one entry per group element, as in escnn, whose
+conventions the names below keep: "escnn basis"). Inputs and outputs that are direct sums
+(:func:`agents.equivariant.irreps.directsum`, e.g. ``latent + action``) are
 cut into segments where their change of basis is block diagonal; runs of regular fields inside them
 (a latent of regular fields) use the cheap ``|G| x |G|`` transforms instead of a dense one.
 
@@ -37,14 +41,14 @@ Micro-benchmark (plain ``53-512-512-50`` MLP vs the equal-parameter equivariant 
 
     python -m agents.equivariant.fourier --groups D4,D8,O,I [--threads 1] [--rounds 8]
 
-Per-irrep weights are views into one flat parameter. escnn is used only at construction (group,
-irreps, changes of basis); the forward pass is plain torch, holds no cached state (so optimizer and
+Per-irrep weights are views into one flat parameter. The group, its irreps and the changes of basis
+are numpy constants built once; the forward pass is plain torch, holds no cached state (so optimizer and
 EMA updates take effect immediately) and works under ``torch.func.vmap`` / ``functional_call`` over
 stacked parameters.
 
 Only groups whose irreps are all of real type are supported (dihedral groups, O, I, Oh, Ih, C1, C2);
 groups with complex-type irreps (cyclic C_N for N >= 3, T) raise a ``ValueError`` pointing to the
-escnn backend.
+escnn backend (:mod:`agents.equivariant.irreps` refuses to build them).
 """
 
 from __future__ import annotations
@@ -59,11 +63,12 @@ import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from agents.equivariant.irreps import IrrepGroup
 from agents.equivariant.mlp import tdmpc_init_scale
 
 __all__ = ["FourierLinear", "FourierMLP", "check_fourier_group"]
 
-# An irrep is keyed by its escnn id (a tuple); orders below are always the group's ``irreps()`` order.
+# An irrep is keyed by its id (a tuple); orders below are always the group's ``irreps()`` order.
 IrrepId = tuple
 
 
@@ -71,35 +76,24 @@ def _irrep_key(irrep_id) -> IrrepId:
     return tuple(irrep_id)
 
 
-# escnn's group accessors (irreps(), regular_representation) are slow for product groups such as Oh
-# (~0.2 s per call); groups are singletons in escnn, so their tables are computed once per process.
-_GROUP_TABLES: dict[int, tuple] = {}
-
-
-def _group_tables(group) -> tuple[list, list[IrrepId], dict[IrrepId, int], object, IrrepId]:
-    """(irreps, irrep ids, dims by id, regular representation, trivial id) of a finite escnn group."""
-    key = id(group)
-    if key not in _GROUP_TABLES or _GROUP_TABLES[key][0] is not group:
-        irreps = list(group.irreps())
-        ids = [_irrep_key(irr.id) for irr in irreps]
-        dims = {i: irr.size for i, irr in zip(ids, irreps)}
-        tables = (irreps, ids, dims, group.regular_representation, _irrep_key(group.trivial_representation.id))
-        _GROUP_TABLES[key] = (group, tables)
-    return _GROUP_TABLES[key][1]
+def _group_tables(group: IrrepGroup) -> tuple[list, list[IrrepId], dict[IrrepId, int], object, IrrepId]:
+    """(irreps, irrep ids, dims by id, regular representation, trivial id) of ``group``."""
+    irreps = group.irreps()
+    ids = [_irrep_key(irr.id) for irr in irreps]
+    dims = {i: irr.size for i, irr in zip(ids, irreps)}
+    return irreps, ids, dims, group.regular_representation, _irrep_key(group.trivial_representation.id)
 
 
 def check_fourier_group(group) -> None:
-    """Raise ``ValueError`` unless ``group`` is a finite escnn group whose irreps are all real-type."""
-    if getattr(group, "continuous", False) or group.order() < 1:
+    """Raise ``ValueError`` unless ``group`` is an :class:`~agents.equivariant.irreps.IrrepGroup`.
+
+    Such a group is finite with real-type irreps only: :mod:`agents.equivariant.irreps` raises for any
+    other group (``irreps.from_symmetry(symmetry, "C8")`` names the escnn backend).
+    """
+    if not isinstance(group, IrrepGroup):
         raise ValueError(
-            f"the fourier backend needs a finite group, got {group.name} (continuous); "
-            "pick a finite subgroup such as D8 or O"
-        )
-    bad = [irr.name for irr in _group_tables(group)[0] if irr.type != "R"]
-    if bad:
-        raise ValueError(
-            f"the fourier backend supports only groups whose irreps are all of real type; {group.name} has "
-            f"complex/quaternionic irreps ({', '.join(bad)}): use backend=\"escnn\" for this group"
+            f"the fourier backend takes an agents.equivariant.irreps group (irreps.from_symmetry(symmetry, name)), "
+            f"got {type(group).__name__} {getattr(group, 'name', '')!r}".rstrip()
         )
 
 
@@ -160,9 +154,9 @@ class _Segment:
 
 
 def _segments(group, spec) -> list[_Segment]:
-    """Split a side (an escnn Representation, or an int: that many regular fields) into segments.
+    """Split a side (a Representation, or an int: that many regular fields) into segments.
 
-    A representation is cut where its change of basis is block diagonal (as escnn's ``directsum``
+    A representation is cut where its change of basis is block diagonal (as ``directsum``
     builds it); runs of blocks equal to the regular representation become regular segments (cheap
     ``|G| x |G|`` transforms, e.g. a latent of regular fields), the rest generic segments.
     """
@@ -431,8 +425,8 @@ class FourierLinear(nn.Module):
     """G-equivariant linear map, computed in the irrep basis, with escnn ``nn.Linear``'s parameters.
 
     Args:
-        group: an escnn finite group with real-type irreps only.
-        in_type, out_type: an escnn Representation of ``group`` or an int (that many regular fields).
+        group: an :class:`~agents.equivariant.irreps.IrrepGroup`.
+        in_type, out_type: a Representation of ``group`` or an int (that many regular fields).
         bias: learn a bias on the trivial irreps of the output (escnn's convention).
 
     Parameters: ``weight`` (flat; for every irrep shared by input and output, an ``(n_out, n_in)``
@@ -596,14 +590,14 @@ class FourierLinear(nn.Module):
 class FourierMLP(nn.Module):
     """Equivariant MLP ``in_repr -> [regular]*h_1 -> ... -> [regular]*h_k -> out_repr`` in the irrep basis.
 
-    Drop-in for :class:`agents.equivariant.escnn_mlp.EscnnMLP`: same constructor arguments, same
-    function class, bases and parameter count.
+    Counterpart of :class:`agents.equivariant.escnn_mlp.EscnnMLP`: the same constructor arguments (for an
+    :class:`~agents.equivariant.irreps.IrrepGroup` and its representations), function class and parameter count.
 
     Args:
-        group: an escnn finite group with real-type irreps only (D_N, O, I, Oh, Ih, C1, C2).
-        in_repr: escnn Representation of the input; inputs are in its basis.
+        group: an :class:`~agents.equivariant.irreps.IrrepGroup` (D_N, O, I, Oh, Ih, C1, C2).
+        in_repr: Representation of the input; inputs are in its basis.
         hidden_fields: number of regular fields per hidden layer (may be empty: one linear layer).
-        out_repr: escnn Representation of the output.
+        out_repr: Representation of the output.
         first_layer_norm_tanh: TD-MPC's Q trunk: after the first linear an equivariant LayerNorm (mean
             and variance over all hidden features, eps 1e-5; weight and bias per field, shared over its
             |G| entries) and Tanh instead of ELU.
@@ -746,13 +740,11 @@ def _benchmark(groups: Sequence[str], batch: int, rounds: int, with_escnn: bool)
     """
     import time
 
-    from escnn import group as eg
-    from escnn.group import directsum
+    from gmdp_envs.symmetry import GeometricSymmetry
 
-    from .escnn_mlp import EscnnMLP
+    from .irreps import directsum, from_symmetry
 
     clock = time.thread_time if torch.get_num_threads() == 1 else time.perf_counter
-    makers = {"O": eg.octa_group, "I": eg.ico_group, "Oh": eg.full_octa_group, "Ih": eg.full_ico_group}
 
     def train_step(net, x):
         opt = torch.optim.Adam(net.parameters(), 1e-3)
@@ -785,22 +777,23 @@ def _benchmark(groups: Sequence[str], batch: int, rounds: int, with_escnn: bool)
     x = torch.randn(batch, 53)
     rows = []
     for name in groups:
-        if name.startswith("D"):
-            G = eg.dihedral_group(int(name[1:]))
-            vec, n_vec = G.irrep(1, 1), 26
-        elif name in makers:
-            G = makers[name]()
-            vec = G.irrep((1,), (1,), 0) if name in ("Oh", "Ih") else G.irrep(1)  # the 3D vector irrep
-            n_vec = 17
-        else:
+        dim = 2 if name.startswith("D") else 3
+        n_vec = 26 if dim == 2 else 17
+        spec = [(f"v{i}", "vector") for i in range(n_vec)] + [(f"s{i}", "scalar") for i in range(53 - n_vec * dim)]
+        sym = GeometricSymmetry.from_spec(dim, f"O({dim})", spec, [("a", "vector")])
+        if name not in ("O", "I", "Oh", "Ih") and not (dim == 2 and name[1:].isdigit()):
             raise ValueError(f"unknown benchmark group {name!r}; allowed: D<N>, O, I, Oh, Ih")
-        in_repr = directsum([vec] * n_vec + [G.trivial_representation] * (53 - n_vec * vec.size))
+        G, obs, _ = from_symmetry(sym, name)
+        in_repr = directsum(obs)
         scale = math.sqrt(G.order())
         c, c_lat = round(512 / scale), max(1, round(50 / scale))
         latent = directsum([G.regular_representation] * c_lat)
         nets = {"fourier": FourierMLP(G, in_repr, [c, c], latent)}
         if with_escnn:
-            nets["escnn"] = EscnnMLP(G, in_repr, [c, c], latent)
+            from .escnn_mlp import EscnnMLP
+
+            eg, obs_type, _ = sym.to_escnn(name)
+            nets["escnn"] = EscnnMLP(eg, list(obs_type.representations), [c, c], [eg.regular_representation] * c_lat)
         tr = best_times({"plain": train_step(plain, x), **{k: train_step(n, x) for k, n in nets.items()}})
         for n in nets.values():
             n.eval()  # escnn: cached expanded matrices, its fastest inference

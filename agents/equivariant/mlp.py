@@ -3,8 +3,12 @@
 Two backends build the same function class (regular-representation hidden fields, pointwise ELU,
 escnn-style equivariant linear layers):
 
-* ``"escnn"``: :class:`agents.equivariant.escnn_mlp.EscnnMLP` (dense expanded matrices);
-* ``"fourier"``: ``agents.equivariant.fourier.FourierMLP`` (irrep-basis computation), imported lazily.
+* ``"escnn"``: :class:`agents.equivariant.escnn_mlp.EscnnMLP` (dense expanded matrices) on escnn groups
+  (``symmetry.to_escnn``; needs the ``gmdp[escnn]`` extra);
+* ``"fourier"``: ``agents.equivariant.fourier.FourierMLP`` (irrep-basis computation) on
+  :mod:`agents.equivariant.irreps` groups (``irreps.from_symmetry``; numpy only), imported lazily.
+
+The counting helpers read only what both kinds of group offer (irrep ids, sizes, ``irrep(*id)``).
 """
 
 from __future__ import annotations
@@ -45,8 +49,8 @@ def build_equivariant_mlp(
 
     Args:
         backend: ``"escnn"`` or ``"fourier"``.
-        group: escnn finite group.
-        in_repr, out_repr: escnn Representations of ``group`` (inputs/outputs in their bases), or sequences
+        group: the backend's finite group (escnn's for ``"escnn"``, an ``IrrepGroup`` for ``"fourier"``).
+        in_repr, out_repr: Representations of ``group`` (inputs/outputs in their bases), or sequences
             of Representations (fields of a concatenated vector; the escnn backend builds its bases per
             field, which is much cheaper than for one large direct sum; other backends get the direct sum).
         hidden_fields: number of regular fields per hidden layer.
@@ -68,10 +72,14 @@ def build_equivariant_mlp(
 
 
 def as_repr(repr_or_fields):
-    """One escnn Representation: a sequence of field representations becomes their direct sum."""
+    """One Representation: a sequence of field representations becomes their direct sum."""
     if isinstance(repr_or_fields, (list, tuple)):
         if len(repr_or_fields) == 1:
             return repr_or_fields[0]
+        from .irreps import Representation, directsum
+
+        if isinstance(repr_or_fields[0], Representation):
+            return directsum(list(repr_or_fields))
         from escnn import group as egroup
 
         return egroup.directsum(list(repr_or_fields))

@@ -4,9 +4,10 @@ Layout (DESIGN.md 3): the latent is ``latent_fields`` regular-representation fie
 group G (size ``latent_fields * |G|``); the encoder (obs -> z) and latent dynamics ((z, a) -> z') are
 G-equivariant, reward and twin Q ((z, a) -> (B, 1)) are G-invariant, and the policy prior (z -> pre-squash
 mean) is G-equivariant into the action representation. All modules take and return plain tensors:
-observations and actions in the env's flat layout (escnn's obs/act field types agree with
-``rho_obs``/``rho_act`` by the symmetry contract), latents in escnn's basis of the regular fields, where
-every group element acts by a permutation within each field.
+observations and actions in the env's flat layout (the field representations, escnn's from
+``symmetry.to_escnn`` or numpy's from ``irreps.from_symmetry``, agree with ``rho_obs``/``rho_act`` by the
+symmetry contract), latents in the group-element basis of the regular fields, where every group element
+acts by a permutation within each field.
 
 Hidden widths are numbers of regular fields; :func:`match_hidden_fields` picks them so that each
 component's parameter count is as close as possible to a given (plain TD-MPC) count.
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .irreps import IrrepGroup
 from .mlp import build_equivariant_mlp, equivariant_mlp_param_count, n_trivial, repr_size
 
 __all__ = [
@@ -53,11 +55,11 @@ COMPONENT_KINDS = {
 
 @dataclass(frozen=True)
 class EqSpaces:
-    """The escnn group and representations an equivariant TD-MPC is built on.
+    """The group and representations an equivariant TD-MPC is built on (escnn's or numpy's, one per backend).
 
     Attributes:
-        group: escnn finite group.
-        obs_repr, act_repr: the flat observation / action vectors as lists of escnn field Representations
+        group: finite group: escnn's (backend ``"escnn"``) or an ``irreps.IrrepGroup`` (``"fourier"``).
+        obs_repr, act_repr: the flat observation / action vectors as lists of field Representations
             (escnn builds one small basis per field type; a single direct sum would be far slower).
         latent_fields: number of regular fields in the latent.
     """
@@ -71,6 +73,11 @@ class EqSpaces:
     def order(self) -> int:
         """|G|."""
         return int(self.group.order())
+
+    @property
+    def backend(self) -> str:
+        """The backend these spaces are for: ``"fourier"`` for an ``IrrepGroup``, else ``"escnn"``."""
+        return "fourier" if isinstance(self.group, IrrepGroup) else "escnn"
 
     @property
     def latent_dim(self) -> int:
@@ -93,10 +100,10 @@ class EqSpaces:
     def rho_latent(self, element) -> np.ndarray:
         """Matrix of ``element`` on the latent (block-diagonal permutation matrices)."""
         block = np.asarray(self.regular(element))
-        # escnn's regular representation is a permutation up to ~1e-16 rounding: return it exactly.
+        # The regular representation is a permutation (up to ~1e-16 rounding in escnn): return it exactly.
         exact = np.rint(block)
         if not np.allclose(block, exact, atol=1e-6):
-            raise ValueError(f"regular representation of {self.group.name} is not a permutation in escnn's basis")
+            raise ValueError(f"regular representation of {self.group.name} is not a permutation in its basis")
         return np.kron(np.eye(self.latent_fields), exact)
 
 
@@ -106,18 +113,21 @@ def default_latent_fields(latent_dim: int, order: int) -> int:
 
 
 def make_spaces(group, obs_type, act_type, latent_fields: int) -> EqSpaces:
-    """Assemble :class:`EqSpaces` from the output of ``symmetry.to_escnn(name)``."""
+    """Assemble :class:`EqSpaces` from the output of ``symmetry.to_escnn(name)`` (field types) or of
+    ``irreps.from_symmetry(symmetry, name)`` (lists of field representations)."""
     if latent_fields < 1:
         raise ValueError(f"latent_fields must be >= 1, got {latent_fields}")
-    return EqSpaces(group, list(obs_type.representations), list(act_type.representations), int(latent_fields))
+    fields = [list(getattr(t, "representations", t)) for t in (obs_type, act_type)]
+    return EqSpaces(group, fields[0], fields[1], int(latent_fields))
 
 
 class EqEncoder(nn.Module):
     """Equivariant encoder obs -> latent: ``obs_repr -> [regular]*h -> latent``; forward(obs) -> z."""
 
-    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str = "escnn") -> None:
+    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str | None = None) -> None:
         super().__init__()
-        self.net = build_equivariant_mlp(backend, spaces.group, spaces.obs_repr, hidden_fields, spaces.latent_repr())
+        self.net = build_equivariant_mlp(backend or spaces.backend, spaces.group, spaces.obs_repr, hidden_fields,
+                                         spaces.latent_repr())
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim) -> (B, latent_dim)."""
@@ -127,10 +137,10 @@ class EqEncoder(nn.Module):
 class EqDynamics(nn.Module):
     """Equivariant latent dynamics; forward(z, a) -> z'."""
 
-    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str = "escnn") -> None:
+    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str | None = None) -> None:
         super().__init__()
-        self.net = build_equivariant_mlp(backend, spaces.group, spaces.latent_act_repr(), hidden_fields,
-                                         spaces.latent_repr())
+        self.net = build_equivariant_mlp(backend or spaces.backend, spaces.group, spaces.latent_act_repr(),
+                                         hidden_fields, spaces.latent_repr())
 
     def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """(B, latent_dim), (B, act_dim) -> (B, latent_dim)."""
@@ -149,14 +159,15 @@ class EqInvariantHead(nn.Module):
     With ``layer_norm_tanh`` (the Q head) the first hidden layer uses an equivariant LayerNorm + Tanh.
     """
 
-    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str = "escnn",
+    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str | None = None,
                  layer_norm_tanh: bool = False, zero_init: bool = True) -> None:
         super().__init__()
         hidden_fields = [int(h) for h in hidden_fields]
         if len(hidden_fields) < 1:
             raise ValueError("EqInvariantHead needs at least one hidden layer")
-        self.net = build_equivariant_mlp(backend, spaces.group, spaces.latent_act_repr(), hidden_fields,
-                                         spaces.group.trivial_representation, first_layer_norm_tanh=layer_norm_tanh)
+        self.net = build_equivariant_mlp(backend or spaces.backend, spaces.group, spaces.latent_act_repr(),
+                                         hidden_fields, spaces.group.trivial_representation,
+                                         first_layer_norm_tanh=layer_norm_tanh)
         if zero_init:
             with torch.no_grad():
                 for p in self.net.layers[-1].parameters():
@@ -170,9 +181,10 @@ class EqInvariantHead(nn.Module):
 class EqPolicy(nn.Module):
     """Equivariant policy prior mean: latent -> [regular]*h... -> act_repr; forward(z) -> pre-squash mean."""
 
-    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str = "escnn") -> None:
+    def __init__(self, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str | None = None) -> None:
         super().__init__()
-        self.net = build_equivariant_mlp(backend, spaces.group, spaces.latent_repr(), hidden_fields, spaces.act_repr)
+        self.net = build_equivariant_mlp(backend or spaces.backend, spaces.group, spaces.latent_repr(), hidden_fields,
+                                         spaces.act_repr)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """(B, latent_dim) -> (B, act_dim)."""
@@ -218,8 +230,9 @@ def component_param_count(kind: str, spaces: EqSpaces, hidden_fields: Sequence[i
     return component_count_fn(kind, spaces)(hidden_fields)
 
 
-def build_component(kind: str, spaces: EqSpaces, hidden_fields: Sequence[int], backend: str = "escnn") -> nn.Module:
-    """Build the equivariant component of ``kind`` (see ``COMPONENT_KINDS``)."""
+def build_component(kind: str, spaces: EqSpaces, hidden_fields: Sequence[int],
+                    backend: str | None = None) -> nn.Module:
+    """Build the equivariant component of ``kind`` (see ``COMPONENT_KINDS``); ``backend`` defaults to the spaces'."""
     if kind == "encoder":
         return EqEncoder(spaces, hidden_fields, backend)
     if kind == "dynamics":
