@@ -99,7 +99,7 @@ class Irrep(Representation):
         self.name = f"irrep_{self.index}"
         self.irreps = [self.id]
         self.change_of_basis = self.change_of_basis_inv = _read_only(np.eye(self.matrices.shape[1]))
-        self._matrix = lambda e: self.matrices[e]
+        self._matrix = lambda e: self.matrices[e].copy()
 
     @property
     def id(self) -> tuple[int]:

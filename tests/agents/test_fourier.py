@@ -1,76 +1,55 @@
-"""Tests of the irrep-basis ("fourier") equivariant MLP backend against escnn.
+"""Tests of the irrep-basis ("fourier") equivariant MLP backend, built on numpy groups (no escnn needed).
 
-What is proven: exact equivariance for every element of D4, D8, O, I, Oh (float32, 1e-4), parameter
-counts equal to escnn's, the same span of linear maps as escnn's ``nn.Linear`` (both directions, by
-least squares), escnn's initialization distribution, equality of whole networks with EscnnMLP after
-copying fitted weights, vmap over stacked parameters, no stale state after in-place updates, and the
-errors for unsupported groups and bad input.
+What is proven: exact equivariance for every element of D2, D4, D8, O, I, Oh, Ih (float32, 1e-4), the
+initialization distribution, the hand-written kernels against composite torch ops, vmap over stacked
+parameters, no stale state after in-place updates, the segment logic, and the errors for unsupported
+groups and bad input. Agreement with escnn (same span, counts, init distribution, whole networks):
+tests/agents/test_fourier_vs_escnn.py.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-import scipy.linalg
 import torch
 
-escnn = pytest.importorskip("escnn")
-from escnn import group as egroup  # noqa: E402
-from escnn import gspaces  # noqa: E402
-from escnn import nn as enn  # noqa: E402
-from escnn.nn.init import _generalized_he_init_variances  # noqa: E402
+from agents.equivariant import irreps
+from agents.equivariant.fourier import FourierLinear, FourierMLP
+from gmdp_envs.symmetry import GeometricSymmetry, make_fields
 
-from agents.equivariant.fourier import FourierLinear, FourierMLP  # noqa: E402
-
-GROUPS = ("D4", "D8", "O", "I", "Oh")
+GROUPS = ("D2", "D4", "D8", "O", "I", "Oh", "Ih")
 OBS_2D = [("pos", "vector"), ("vel", "vector"), ("cos", "scalar"), ("sin", "pseudoscalar")]
 OBS_3D = [("pos", "vector"), ("vel", "vector"), ("spin", "pseudovector"), ("c", "scalar"), ("s", "pseudoscalar")]
 ACT_2D = [("torque", "pseudoscalar"), ("force", "vector")]
 ACT_3D = [("force", "vector"), ("torque", "pseudovector")]
 
 
-@functools.lru_cache(maxsize=None)
-def setup(name: str):
-    """(escnn group, obs repr, act repr) for an obs/act layout like the envs', via gmdp_envs if possible."""
+def symmetry(name: str) -> GeometricSymmetry:
+    """An O(d)-symmetric obs/act layout like the envs' (every field kind) for the group ``name``."""
     dim = 2 if name.startswith("D") else 3
     obs, act = (OBS_2D, ACT_2D) if dim == 2 else (OBS_3D, ACT_3D)
-    try:
-        from gmdp_envs.symmetry import GeometricSymmetry, make_fields
-
-        sym = GeometricSymmetry(dim, f"O({dim})", make_fields(obs, dim), make_fields(act, dim))
-        G, obs_t, act_t = sym.to_escnn(name)
-        return G, obs_t.representation, act_t.representation
-    except ImportError:
-        pass
-    G = {"D4": lambda: egroup.dihedral_group(4), "D8": lambda: egroup.dihedral_group(8),
-         "O": egroup.octa_group, "I": egroup.ico_group, "Oh": egroup.full_octa_group}[name]()
-    if dim == 2:
-        kinds = {"vector": G.irrep(1, 1), "scalar": G.trivial_representation, "pseudoscalar": G.irrep(1, 0)}
-    elif name == "Oh":
-        kinds = {"vector": G.irrep((1,), (1,), 0), "pseudovector": G.irrep((0,), (1,), 0),
-                 "scalar": G.trivial_representation, "pseudoscalar": G.irrep((1,), (0,), 0)}
-    else:
-        kinds = {"vector": G.irrep(1), "pseudovector": G.irrep(1), "scalar": G.trivial_representation,
-                 "pseudoscalar": G.trivial_representation}
-    return G, directsum([kinds[k] for _, k in obs]), directsum([kinds[k] for _, k in act])
+    return GeometricSymmetry(dim, f"O({dim})", make_fields(obs, dim), make_fields(act, dim))
 
 
-def directsum(reps):
-    """escnn's directsum, reusing the representation if it exists (escnn forbids duplicate names)."""
-    name = "_".join(f"[{r.name}]" for r in reps)
-    return reps[0].group.representations.get(name) or escnn.group.directsum(reps, name=name)
+@functools.lru_cache(maxsize=None)
+def setup(name: str):
+    """(numpy group, obs repr, act repr) for the layout of :func:`symmetry`."""
+    G, obs, act = irreps.from_symmetry(symmetry(name), name)
+    return G, irreps.directsum(obs), irreps.directsum(act)
+
+
+directsum = irreps.directsum
 
 
 def rotated(rep, seed: int):
     """``rep`` in a random orthogonal basis (exercises the non-identity change of basis of a repr)."""
-    name = f"{rep.name}_rot{seed}"
-    if name in rep.group.representations:
-        return rep.group.representations[name]
     q, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((rep.size, rep.size)))
-    return escnn.group.Representation(rep.group, name, list(rep.irreps), q @ rep.change_of_basis)
+    return irreps.change_basis(rep, q, f"{rep.name}_rot{seed}")
 
 
 def randomize(module: torch.nn.Module, seed: int = 0) -> None:
@@ -81,29 +60,25 @@ def randomize(module: torch.nn.Module, seed: int = 0) -> None:
             p.copy_(torch.randn(p.shape, generator=gen, dtype=p.dtype) * 0.5)
 
 
-_IRREP_MATRICES: dict = {}
-
-
-def rep_matrix(rep, k: int, g) -> np.ndarray:
-    """``rep(g)`` for the ``k``-th element ``g``, from cached irrep matrices (escnn re-evaluates every irrep
-    of a directsum per call, and hashing an element of Oh takes a millisecond)."""
-    blocks = []
-    for irr_id in rep.irreps:
-        key = (rep.group.name, tuple(irr_id), k)
-        if key not in _IRREP_MATRICES:
-            _IRREP_MATRICES[key] = rep.group.irrep(*irr_id)(g)
-        blocks.append(_IRREP_MATRICES[key])
-    return rep.change_of_basis @ scipy.linalg.block_diag(*blocks) @ rep.change_of_basis_inv
-
-
 def max_equivariance_error(net, in_rep, out_rep, x: torch.Tensor) -> float:
     y = net(x)
     err = 0.0
-    for k, g in enumerate(in_rep.group.elements):
-        rin = torch.as_tensor(rep_matrix(in_rep, k, g), dtype=x.dtype)
-        rout = torch.as_tensor(rep_matrix(out_rep, k, g), dtype=x.dtype)
+    for g in in_rep.group.elements:
+        rin = torch.as_tensor(in_rep(g), dtype=x.dtype)
+        rout = torch.as_tensor(out_rep(g), dtype=x.dtype)
         err = max(err, (net(x @ rin.T) - y @ rout.T).abs().max().item())
     return err
+
+
+@contextlib.contextmanager
+def float64():
+    """Build modules in float64 (their constant bases then keep full precision, for exact fits)."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        yield
+    finally:
+        torch.set_default_dtype(old)
 
 
 @pytest.mark.parametrize("name", GROUPS)
@@ -131,180 +106,12 @@ def test_equivariant_for_every_element(name):
         assert max_equivariance_error(net, in_rep, out_rep, xin) < 1e-4, (name, hidden, ln)
 
 
-def escnn_linear(G, in_rep, out_rep, in_fields=None, out_fields=None):
-    """escnn nn.Linear between a repr (or ``*_fields`` regular fields) and another, on 0D gspace."""
-    gs = gspaces.no_base_space(G)
-    reg = G.regular_representation
-    t_in = enn.FieldType(gs, [reg] * in_fields if in_fields else [in_rep])
-    t_out = enn.FieldType(gs, [reg] * out_fields if out_fields else [out_rep])
-    return enn.Linear(t_in, t_out, bias=True)
-
-
-def fourier_linear(G, in_rep, out_rep, in_fields=None, out_fields=None) -> FourierLinear:
-    with float64():
-        return FourierLinear(G, in_fields or in_rep, out_fields or out_rep)
-
-
-@contextlib.contextmanager
-def private_escnn_bases():
-    """escnn caches the sampled bases of its Linear layers process-wide: modules built here get their own,
-    so that casting them (``.double()``) or building them in float64 cannot leak into other tests."""
-    from escnn.nn.modules.basismanager import basisexpansion_singleblock as escnn_bases
-
-    saved = dict(escnn_bases._stored_filters)
-    escnn_bases._stored_filters.clear()
-    try:
-        yield
-    finally:
-        escnn_bases._stored_filters.clear()
-        escnn_bases._stored_filters.update(saved)
-
-
-@contextlib.contextmanager
-def float64():
-    """Build modules in float64 (their constant bases then keep full precision, for exact fits)."""
-    old = torch.get_default_dtype()
-    torch.set_default_dtype(torch.float64)
-    try:
-        with private_escnn_bases():
-            yield
-    finally:
-        torch.set_default_dtype(old)
-
-
-def fourier_design(layer: FourierLinear) -> np.ndarray:
-    """Columns: the flattened expanded (matrix, bias) of each unit parameter vector (the map is linear)."""
-    params = list(layer.parameters())
-    cols = []
-    with torch.no_grad():
-        saved = [p.clone() for p in params]
-        for p in params:
-            p.zero_()
-        for p in params:
-            for k in range(p.numel()):
-                p.view(-1)[k] = 1.0
-                m, b = layer.expanded()
-                cols.append(torch.cat([m.reshape(-1), b]).numpy())
-                p.view(-1)[k] = 0.0
-        for p, s in zip(params, saved):
-            p.copy_(s)
-    return np.stack(cols, axis=1)
-
-
-def escnn_design(lin) -> np.ndarray:
-    cols = []
-    with torch.no_grad():
-        w0, b0 = lin.weights.clone(), lin.bias.clone()
-        for p in (lin.weights, lin.bias):
-            p.zero_()
-        for p in (lin.weights, lin.bias):
-            for k in range(p.numel()):
-                p[k] = 1.0
-                m, b = lin.expand_parameters()
-                cols.append(torch.cat([m.reshape(-1), b]).double().numpy())
-                p[k] = 0.0
-        lin.weights.copy_(w0)
-        lin.bias.copy_(b0)
-    return np.stack(cols, axis=1)
-
-
-def relative_residual(design: np.ndarray, target: np.ndarray) -> float:
-    coef, *_ = np.linalg.lstsq(design, target, rcond=None)
-    return float(np.linalg.norm(design @ coef - target) / np.linalg.norm(target))
-
-
-def layer_cases(name):
-    G, obs, act = setup(name)
-    cases = [
-        dict(in_rep=rotated(obs, 3), out_rep=None, out_fields=2),  # in -> regular
-        dict(in_rep=None, out_rep=None, in_fields=2, out_fields=1),  # regular -> regular
-        dict(in_rep=None, out_rep=directsum([act, G.trivial_representation]), in_fields=2),  # regular -> out
-    ]
-    if G.order() <= 24:  # the segment logic is group-independent; skip the slow escnn bases of I, Oh
-        # mixed sides: regular fields inside a direct sum are computed as regular segments
-        cases.append(dict(in_rep=directsum([act, G.regular_representation, G.trivial_representation]),
-                          out_rep=directsum([G.regular_representation, act])))
-    return G, cases
-
-
-@pytest.mark.parametrize("name", GROUPS)
-def test_same_span_and_count_as_escnn_linear(name):
-    G, cases = layer_cases(name)
-    for case in cases:
-        lin = escnn_linear(G, **case)
-        four = fourier_linear(G, **case)
-        n_escnn = lin.weights.numel() + lin.bias.numel()
-        assert four.n_params == n_escnn
-        d_four, d_escnn = fourier_design(four), escnn_design(lin)
-        # No redundant parameters on either side, so equal spans <=> mutual fits.
-        assert np.linalg.matrix_rank(d_four) == n_escnn == np.linalg.matrix_rank(d_escnn)
-        randomize(lin, seed=1)
-        randomize(four, seed=2)
-        with torch.no_grad():
-            m, b = lin.expand_parameters()
-            m4, b4 = four.expanded()
-        target_escnn = torch.cat([m.reshape(-1), b]).double().numpy()
-        target_four = torch.cat([m4.reshape(-1), b4]).numpy()
-        assert relative_residual(d_four, target_escnn) < 1e-5, ("escnn -> fourier", name, case)
-        assert relative_residual(d_escnn, target_four) < 1e-5, ("fourier -> escnn", name, case)
-        # A matrix outside the equivariant space is not fitted (the test can fail).
-        junk = np.random.default_rng(0).standard_normal(d_four.shape[0])
-        assert relative_residual(d_four, junk) > 0.1
-
-
-@pytest.mark.parametrize("name", ["D8", "O"])
-def test_init_matches_escnn_generalized_he(name):
-    """Each escnn basis weight corresponds to exactly one fourier weight (coefficient +-1) with the same std."""
-    G, cases = layer_cases(name)
-    for case in cases:
-        lin = escnn_linear(G, **case)
-        four = fourier_linear(G, **case)
-        d_four = fourier_design(four)[:, : four.weight.numel()]
-        d_escnn = escnn_design(lin)[:, : lin.weights.numel()]
-        coef, *_ = np.linalg.lstsq(d_four, d_escnn, rcond=None)  # fourier weights of each escnn basis weight
-        idx = np.abs(coef).argmax(axis=0)
-        np.testing.assert_allclose(np.abs(coef[idx, np.arange(coef.shape[1])]), 1.0, atol=1e-5)
-        assert np.abs(coef).sum(axis=0).max() < 1 + 1e-4  # one nonzero per column (escnn is float32)
-        assert len(set(idx.tolist())) == coef.shape[1]
-        escnn_std = _generalized_he_init_variances(lin.basisexpansion).double().numpy()
-        np.testing.assert_allclose(four.init_std().numpy()[idx], escnn_std, rtol=1e-6)  # escnn: float32
-        assert torch.all(four.bias == 0)
-
-
 def test_reset_parameters_draws_with_init_std():
     G, obs, _ = setup("O")
     torch.manual_seed(0)
-    layer = fourier_linear(G, None, None, in_fields=8, out_fields=8)
+    layer = FourierLinear(G, 8, 8)
     z = layer.weight / layer.init_std()
     assert abs(z.mean().item()) < 0.05 and abs(z.std().item() - 1.0) < 0.05
-
-
-@pytest.mark.parametrize("name", ["D4", "O"])
-def test_whole_network_equals_escnn_mlp_after_fitting(name):
-    """The same function class as EscnnMLP, LayerNorm + Tanh trunk included."""
-    from agents.equivariant.escnn_mlp import EscnnMLP
-
-    G, obs, act = setup(name)
-    out = directsum([act, G.trivial_representation])
-    with private_escnn_bases():  # it is cast to float64 below
-        ref = EscnnMLP(G, obs, [2, 3], out, first_layer_norm_tanh=True)
-    with float64():
-        net = FourierMLP(G, obs, [2, 3], out, first_layer_norm_tanh=True)
-    assert sum(p.numel() for p in net.parameters()) == sum(p.numel() for p in ref.parameters())
-    randomize(ref, seed=3)
-    with torch.no_grad():
-        for layer, (m, b) in zip(net.layers, ref.expanded()):
-            design = fourier_design(layer)
-            target = torch.cat([m.reshape(-1), b]).double().numpy()
-            coef, *_ = np.linalg.lstsq(design, target, rcond=None)
-            torch.nn.utils.vector_to_parameters(torch.as_tensor(coef), layer.parameters())
-        net.norm_weight.copy_(ref.norm.weight)
-        net.norm_bias.copy_(ref.norm.bias)
-    x = torch.randn(32, obs.size, dtype=torch.float64)
-    y_ref = ref.double()(x)
-    assert y_ref.abs().max() > 1e-2
-    torch.testing.assert_close(net(x), y_ref, atol=1e-6, rtol=1e-5)  # escnn bases are float32
-    torch.testing.assert_close(net.export()(x), net(x), atol=1e-12, rtol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["D4", "O", "I"])
@@ -391,17 +198,18 @@ def test_zeroed_last_layer_gives_zero_output():
 
 
 def test_unsupported_groups_and_bad_input_raise():
-    for G in (egroup.cyclic_group(8), egroup.cyclic_group(3)):  # complex-type irreps
+    sym = symmetry("D4")
+    for name in ("C8", "C3"):  # complex-type irreps: no numpy group, the error names the escnn backend
         with pytest.raises(ValueError, match='backend="escnn"'):
-            FourierMLP(G, G.trivial_representation, [2], G.trivial_representation)
-    C2 = egroup.cyclic_group(2)  # real irreps only: supported
-    net = FourierMLP(C2, C2.regular_representation, [2], C2.regular_representation)
-    assert max_equivariance_error(net, C2.regular_representation, C2.regular_representation,
-                                  torch.randn(4, 2)) < 1e-5
-    with pytest.raises(ValueError, match="finite group"):
-        O2 = egroup.o2_group()
-        FourierMLP(O2, O2.trivial_representation, [2], O2.trivial_representation)
+            irreps.from_symmetry(sym, name)
+    C2 = irreps.from_symmetry(sym, "C2")[0]  # real irreps only: supported
+    reg = C2.regular_representation
+    net = FourierMLP(C2, reg, [2], reg)
+    randomize(net)
+    assert max_equivariance_error(net, reg, reg, torch.randn(4, 2)) < 1e-5
     G, obs, act = setup("D4")
+    with pytest.raises(ValueError, match="takes an agents.equivariant.irreps group"):
+        FourierMLP(object(), obs, [2], act)  # e.g. an escnn group
     with pytest.raises(ValueError, match="positive integers"):
         FourierMLP(G, obs, [0], act)
     with pytest.raises(ValueError, match="needs at least one hidden layer"):
@@ -432,3 +240,12 @@ def test_direct_sums_are_cut_into_regular_and_generic_segments():
     assert [s.regular for s in layer.out_segments] == [True, False]
     # A basis that mixes the fields leaves one generic segment.
     assert [s.regular for s in FourierLinear(G, rotated(directsum([reg, act]), 5), 2).in_segments] == [False]
+
+
+def test_building_and_running_imports_no_escnn():
+    """The fourier backend is numpy + torch only: escnn stays unimported (it may not be installed)."""
+    code = ("import sys, torch; from tests.agents.test_fourier import setup; from agents.equivariant.fourier "
+            "import FourierMLP; G, obs, act = setup('I'); FourierMLP(G, obs, [2], act)(torch.zeros(3, obs.size)); "
+            "print([m for m in sys.modules if m.split('.')[0] == 'escnn'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
