@@ -298,6 +298,23 @@ class EqTDMPC(TDMPC):
                 print(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
         return components
 
+    def _state(self) -> dict[str, Any]:
+        """TD-MPC's checkpoint plus, with the fourier backend, the version of its irrep bases."""
+        state = super()._state()
+        if self.config.backend == "fourier":
+            state["fourier_basis"] = irreps.BASIS_VERSION
+        return state
+
+    def _load_state(self, ckpt: dict[str, Any]) -> None:
+        """Refuse fourier weights saved in other bases (they would load without error but mean other networks)."""
+        saved = ckpt.get("fourier_basis")
+        if self.config.backend == "fourier" and saved != irreps.BASIS_VERSION:
+            where = f"basis version {saved}" if saved is not None else "escnn's bases (gmdp before the numpy irreps)"
+            raise ValueError(f"this eq-tdmpc checkpoint's fourier weights are in {where}, not in basis version "
+                             f"{irreps.BASIS_VERSION}: here they would be other networks; retrain, or load it with "
+                             "the gmdp version that saved it")
+        super()._load_state(ckpt)
+
     def _act_transforms(self) -> torch.Tensor | None:
         """rho_A of every group element (identity first) when ``g_augment``; else None."""
         if not self.config.g_augment:

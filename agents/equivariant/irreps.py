@@ -36,8 +36,12 @@ from typing import Any
 import numpy as np
 
 __all__ = ["IrrepGroup", "Irrep", "Representation", "irrep_group", "directsum", "change_basis", "from_symmetry",
-           "FIELD_KINDS"]
+           "FIELD_KINDS", "BASIS_VERSION"]
 
+#: Version of the bases built here. A fourier layer's weights are coefficients in these bases, so a change
+#: of any basis changes what saved weights mean: bump it then (eq-tdmpc checkpoints record it). Version 1:
+#: the first numpy construction (earlier fourier checkpoints used escnn's bases).
+BASIS_VERSION = 1
 #: Field kinds of :class:`gmdp_envs.symmetry.GeometricSymmetry`, in the order their irreps are preferred.
 FIELD_KINDS: tuple[str, ...] = ("scalar", "pseudoscalar", "vector", "pseudovector")
 # Seeds tried, in order, for the random algebra elements (the first one works for every group we use;

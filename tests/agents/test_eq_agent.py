@@ -1,9 +1,13 @@
 """Equivariant TD-MPC as a whole: planner and policy-prior equivariance for every group element, parameter
-counts matched per component at presets paper and cpu, losses going down, EMA reaching escnn targets,
-save/load/continue, group validation, ablations."""
+counts matched per component at presets paper and cpu (equal for both backends), losses going down, EMA
+reaching the targets, save/load/continue, fourier checkpoints of other bases refused, group validation,
+ablations, backend resolution. Cases with the escnn backend skip where escnn is not installed."""
 
 from __future__ import annotations
 
+import importlib.util
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -14,22 +18,25 @@ import torch
 import agents
 import gmdp_envs  # noqa: F401  (registers the envs)
 
-pytest.importorskip("escnn")
+from agents.equivariant.agent import EqTDMPC
+from agents.equivariant.escnn_mlp import EscnnMLP
+from agents.equivariant.fourier import FourierMLP
+from agents.tdmpc.action_space import BoxGeometry, FieldGeometry
+from agents.tdmpc.planner import PlanNoise, num_pi_trajs, plan
 
-from agents.equivariant.agent import EqTDMPC  # noqa: E402
-from agents.equivariant.escnn_mlp import EscnnMLP  # noqa: E402
-from agents.equivariant.fourier import FourierMLP  # noqa: E402
-from agents.tdmpc.action_space import BoxGeometry, FieldGeometry  # noqa: E402
-from agents.tdmpc.planner import PlanNoise, num_pi_trajs, plan  # noqa: E402
+needs_escnn = pytest.mark.skipif(importlib.util.find_spec("escnn") is None,
+                                 reason="the escnn backend needs escnn (pip install 'gmdp[escnn]')")
 
 ENV_2D, ENV_3D, ENV_REACHER = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0", "GMDP/Reacher-easy-v0"
 # rho_A is a signed permutation for D4 and O on the point masses and for every group on the reacher
 # (TD-MPC's box geometry), and not for D8 on PointMass2D or I (field geometry): both planners are covered.
 CASES = [(ENV_2D, "D4", "escnn"), (ENV_2D, "D8", "escnn"), (ENV_3D, "O", "escnn"), (ENV_3D, "I", "escnn"),
-         (ENV_2D, "D8", "fourier"), (ENV_3D, "O", "fourier"), (ENV_3D, "I", "fourier"),
+         (ENV_2D, "D4", "fourier"), (ENV_2D, "D8", "fourier"), (ENV_3D, "O", "fourier"), (ENV_3D, "I", "fourier"),
          (ENV_REACHER, "D8", "fourier")]
 SIGNED_PERMUTATION = {(ENV_2D, "D4"), (ENV_3D, "O"), (ENV_REACHER, "D8")}
 IDS = [f"{e.split('/')[1].split('-v')[0]}-{g}-{b}" for e, g, b in CASES]
+CASE_PARAMS = [pytest.param(c, id=i, marks=[needs_escnn] if c[2] == "escnn" else []) for c, i in zip(CASES, IDS)]
+BACKENDS = [pytest.param("escnn", marks=needs_escnn), "fourier"]
 # Tiny networks and planner: the properties tested do not depend on size.
 TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=3,
             mixture_coef=0.25, batch_size=16, seed_steps=10, seed_updates=2, std_schedule_steps=50,
@@ -67,7 +74,7 @@ def _noise(agent, seed):
                           agent.act_dim, torch.Generator().manual_seed(seed))
 
 
-@pytest.fixture(scope="module", params=CASES, ids=IDS)
+@pytest.fixture(scope="module", params=CASE_PARAMS)
 def tiny_agent(request):
     env_id, group, backend = request.param
     env = gym.make(env_id)
@@ -155,16 +162,42 @@ def test_param_counts_within_10_percent(env_id, group, preset):
     assert "group" in cfg and "g_augment" in cfg
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        comp_plan = EqTDMPC.plan_param_counts(env, preset, group=group)
+        comp_plan = EqTDMPC.plan_param_counts(env, preset, group=group, backend="fourier")
     for key, p in comp_plan.items():
         rel = (p["eq_tdmpc"] - p["tdmpc"]) / p["tdmpc"]
         print(f"{preset} {group} {key}: tdmpc {p['tdmpc']} eq {p['eq_tdmpc']} ({rel:+.1%}) {p['hidden_fields']}")
         assert p["equivariant"] and abs(rel) < 0.10
 
 
-def test_built_counts_match_plan_and_are_printed(capsys):
+@needs_escnn
+@pytest.mark.parametrize("env_id,groups", [(ENV_2D, ["D1", "D2", "D4", "D8"]), (ENV_REACHER, ["D3", "D6", "D8"]),
+                                           (ENV_3D, ["O", "I", "Oh"])])
+def test_param_counts_equal_for_both_backends(env_id, groups):
+    """The numpy-built fourier spaces give exactly escnn's parameter counts, for every group and preset: the
+    count functions the width search uses agree on every width it tries (so the plans agree at every preset;
+    compared directly at smoke). Not Ih: escnn needs a minute for its regular representation; its counts
+    depend on the same sizes, which tests/agents/test_irreps_vs_escnn.py compares for Ih."""
+    from agents.equivariant import irreps
+    from agents.equivariant.networks import component_count_fn, make_spaces
+
+    env = gym.make(env_id)
+    sym = env.unwrapped.symmetry
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for group in groups:
+            spaces = [make_spaces(*sym.to_escnn(group), 3), make_spaces(*irreps.from_symmetry(sym, group), 3)]
+            for kind in ("encoder", "dynamics", "invariant", "q", "pi"):
+                fns = [component_count_fn(kind, sp) for sp in spaces]
+                widths = [(a,) for a in range(1, 200, 7)] + [(a, b) for a in range(1, 100, 9) for b in range(1, 100, 11)]
+                assert [fns[0](w) for w in widths] == [fns[1](w) for w in widths], (group, kind)
+            plans = [EqTDMPC.plan_param_counts(env, "smoke", group=group, backend=b) for b in ("escnn", "fourier")]
+            assert plans[0] == plans[1], group
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_built_counts_match_plan_and_are_printed(capsys, backend):
     env = gym.make(ENV_2D)
-    agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4")
+    agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4", backend=backend)
     out = capsys.readouterr().out
     counts = agent.param_counts()
     for key, p in agent.eq_plan.items():
@@ -175,9 +208,10 @@ def test_built_counts_match_plan_and_are_printed(capsys):
     assert agent.config.group == "D4"
 
 
-def test_losses_go_down_on_fixed_buffer():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_losses_go_down_on_fixed_buffer(backend):
     env = gym.make(ENV_2D)
-    agent = _make(env, "D4")
+    agent = _make(env, "D4", backend=backend)
     # A fixed buffer of short episodes started near the target (random starts almost never earn reward).
     rng = np.random.default_rng(0)
     for _ in range(8):
@@ -206,7 +240,7 @@ def test_losses_go_down_on_fixed_buffer():
     assert summary["consistency_loss"][1] < 0.1
 
 
-@pytest.mark.parametrize("backend", ["escnn", "fourier"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_ema_changes_targets_in_eval_mode(backend):
     env = gym.make(ENV_3D)
     agent = _make(env, "O", update_freq=1, tau=0.5, backend=backend)
@@ -230,9 +264,10 @@ def test_ema_changes_targets_in_eval_mode(backend):
     assert any(isinstance(m, backend_class) for m in target.modules())
 
 
-def test_save_load_continue_identical(tmp_path):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_save_load_continue_identical(tmp_path, backend):
     env = gym.make(ENV_2D)
-    agent = _make(env, "D4", log_every=1)
+    agent = _make(env, "D4", log_every=1, backend=backend)
     agent.learn(env, 80)  # 20 agent steps: seeding ends at 10, then plans and updates
     assert agent.n_updates > 0
     agent.save(tmp_path / "ckpt.pt")
@@ -257,11 +292,12 @@ def test_save_load_continue_identical(tmp_path):
         assert ka == kb and torch.equal(va, vb)
 
 
-@pytest.mark.parametrize("group", ["C4", "D4"])  # abelian and non-abelian
-def test_g_augment_planner_equivariant(group):
+@pytest.mark.parametrize("group,backend", [pytest.param("C4", "escnn", marks=needs_escnn),  # abelian
+                                           ("D4", "fourier")])  # non-abelian
+def test_g_augment_planner_equivariant(group, backend):
     """g_augment evaluates every candidate (and its terminal policy noise) under each of the |G| transforms."""
     env = gym.make(ENV_2D)
-    agent = _make(env, group, g_augment=True)
+    agent = _make(env, group, g_augment=True, backend=backend)
     _perturb(agent)
     T = agent._act_transforms()
     order = {"C4": 4, "D4": 8}[group]
@@ -285,18 +321,18 @@ def test_group_validation_and_geometry():
     with pytest.raises(ValueError, match="unknown backend 'cuda'; allowed: escnn, fourier"):
         _make(env2, "D4", backend="cuda")
     with pytest.warns(UserWarning, match="approximately"):
-        a8 = agents.make("eq-tdmpc", env2, preset="smoke", group="D8", **TINY)
+        a8 = agents.make("eq-tdmpc", env2, preset="smoke", group="D8", backend="fourier", **TINY)
     assert isinstance(a8.geometry, FieldGeometry)  # 45-degree rotations are not signed permutations
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # exact groups do not warn
-        a_i = agents.make("eq-tdmpc", env3, preset="smoke", group="I", **TINY)
-        a_auto = agents.make("eq-tdmpc", env2, preset="smoke", **TINY)
+        a_i = agents.make("eq-tdmpc", env3, preset="smoke", group="I", backend="fourier", **TINY)
+        a_auto = agents.make("eq-tdmpc", env2, preset="smoke", backend="fourier", **TINY)
     assert isinstance(a_i.geometry, FieldGeometry) and a_auto.config.group == "D4"
 
 
 def test_ablation_plain_components():
     env = gym.make(ENV_3D)
-    agent = _make(env, "O", eq_encoder=False, eq_q=False)
+    agent = _make(env, "O", eq_encoder=False, eq_q=False, backend="fourier")
     comps = agent.model.components
     eq = (EscnnMLP, FourierMLP)
     assert not any(isinstance(m, eq) for m in comps["encoder"].modules())
@@ -305,12 +341,66 @@ def test_ablation_plain_components():
     lat = agent.eq_spaces.latent_dim
     assert comps["encoder"](torch.zeros(2, agent.obs_dim)).shape == (2, lat)
     assert comps["q2"](torch.zeros(2, lat), torch.zeros(2, agent.act_dim)).shape == (2, 1)
-    plain = _make(env, "O", eq_encoder=False, eq_dynamics=False, eq_reward=False, eq_q=False, eq_pi=False)
+    plain = _make(env, "O", eq_encoder=False, eq_dynamics=False, eq_reward=False, eq_q=False, eq_pi=False,
+                  backend="fourier")
     assert plain.model.components["encoder"](torch.zeros(1, plain.obs_dim)).shape == (1, TINY["latent_dim"])
 
 
 def test_auto_backend_is_fourier_where_supported_and_recorded():
     env = gym.make(ENV_2D)
     assert _make(env, "D4", backend="auto").config.backend == "fourier"
+
+
+def test_fourier_and_auto_import_no_escnn():
+    """backend fourier/auto on groups with real irreps never imports escnn (it need not be installed)."""
+    code = ("import sys, warnings, gymnasium as gym, gmdp_envs, agents; warnings.simplefilter('ignore'); "
+            "env = gym.make('GMDP/PointMass3D-1ball-v0'); "
+            "a = agents.make('eq-tdmpc', env, preset='smoke', group='O', backend='auto', mlp_dim=24, enc_dim=16); "
+            "a.learn(env, 120); print(a.config.backend, [m for m in sys.modules if m.split('.')[0] == 'escnn'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "fourier []"
+
+
+@needs_escnn
+def test_auto_backend_is_escnn_for_complex_irreps():
+    env = gym.make(ENV_2D)
     assert _make(env, "C4", backend="auto").config.backend == "escnn"  # C_N has complex-type irreps
     assert _make(env, "D4", backend="escnn").config.backend == "escnn"
+
+
+def test_escnn_backend_without_escnn_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "escnn", None)  # as if not installed: find_spec -> None, import fails
+    env = gym.make(ENV_2D)
+    for group, backend in (("D4", "escnn"), ("C4", "auto")):  # auto: C4's complex irreps need escnn
+        with pytest.raises(ImportError, match=r"pip install 'gmdp\[escnn\]'") as err:
+            _make(env, group, backend=backend)
+        assert len(str(err.value).splitlines()) == 1
+    assert _make(env, "D4", backend="auto").config.backend == "fourier"
+
+
+def test_fourier_icosahedral_agent_trains_on_pointmass3d():
+    """agents.make("eq-tdmpc", env, group="I", backend="fourier") learns at preset smoke (no escnn needed)."""
+    env = gym.make(ENV_3D)
+    agent = agents.make("eq-tdmpc", env, preset="smoke", seed=0, group="I", backend="fourier", seed_steps=20,
+                         log_every=10)
+    before = [p.detach().clone() for p in agent.model.parameters()]
+    logs: list[dict] = []
+    agent.learn(env, 200, log=logs.append)
+    assert agent.n_updates > 20 and agent.config.backend == "fourier"
+    assert logs and all(np.isfinite(r["total_loss"]) for r in logs if "total_loss" in r)
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.model.parameters()))
+    assert all(isinstance(c.net, FourierMLP) for c in agent.model.components.values())
+
+
+def test_fourier_checkpoint_of_other_bases_is_refused(tmp_path):
+    env = gym.make(ENV_2D)
+    agent = _make(env, "D4", backend="fourier")
+    agent.learn(env, 40)
+    agent.save(tmp_path / "ckpt.pt")
+    ckpt = torch.load(tmp_path / "ckpt.pt", weights_only=True)
+    assert ckpt["fourier_basis"] == 1
+    assert agents.load(tmp_path / "ckpt.pt", gym.make(ENV_2D)).n_updates == agent.n_updates
+    del ckpt["fourier_basis"]  # as saved before the bases were built with numpy
+    torch.save(ckpt, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="fourier weights are in escnn's bases.*retrain"):
+        agents.load(tmp_path / "old.pt", gym.make(ENV_2D))
