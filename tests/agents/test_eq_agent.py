@@ -186,9 +186,9 @@ def test_param_counts_equal_for_both_backends(env_id, groups):
         warnings.simplefilter("ignore")
         for group in groups:
             spaces = [make_spaces(*sym.to_escnn(group), 3), make_spaces(*irreps.from_symmetry(sym, group), 3)]
+            widths = [(a,) for a in range(1, 200, 7)] + [(a, b) for a in range(1, 100, 9) for b in range(1, 100, 11)]
             for kind in ("encoder", "dynamics", "invariant", "q", "pi"):
                 fns = [component_count_fn(kind, sp) for sp in spaces]
-                widths = [(a,) for a in range(1, 200, 7)] + [(a, b) for a in range(1, 100, 9) for b in range(1, 100, 11)]
                 assert [fns[0](w) for w in widths] == [fns[1](w) for w in widths], (group, kind)
             plans = [EqTDMPC.plan_param_counts(env, "smoke", group=group, backend=b) for b in ("escnn", "fourier")]
             assert plans[0] == plans[1], group

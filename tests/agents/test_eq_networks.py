@@ -1,25 +1,29 @@
 """Equivariant building blocks: every network is equivariant/invariant for every group element (float32, 1e-4),
-exact parameter counting, eval-mode caching that follows in-place updates, export, and clear errors."""
+with both backends, exact parameter counting, eval-mode caching that follows in-place updates, export, and
+clear errors. Cases with the escnn backend skip where escnn is not installed."""
 
 from __future__ import annotations
+
+import importlib.util
 
 import gymnasium as gym
 import pytest
 import torch
 
 import gmdp_envs  # noqa: F401  (registers the envs)
-
-pytest.importorskip("escnn")
-
-from agents.equivariant.escnn_mlp import EscnnMLP, RegularLayerNorm  # noqa: E402
-from agents.equivariant.mlp import build_equivariant_mlp, equivariant_mlp_param_count  # noqa: E402
-from agents.equivariant.networks import (  # noqa: E402
+from agents.equivariant import irreps
+from agents.equivariant.escnn_mlp import EscnnMLP, RegularLayerNorm
+from agents.equivariant.mlp import build_equivariant_mlp, equivariant_mlp_param_count
+from agents.equivariant.networks import (
     build_component,
     component_param_count,
     default_latent_fields,
     make_spaces,
     match_hidden_fields,
 )
+
+needs_escnn = pytest.mark.skipif(importlib.util.find_spec("escnn") is None,
+                                 reason="the escnn backend needs escnn (pip install 'gmdp[escnn]')")
 
 CASES = [
     ("GMDP/PointMass2D-v0", "D4"),
@@ -30,20 +34,39 @@ CASES = [
 KINDS = ["encoder", "dynamics", "invariant", "q", "pi"]
 
 
-@pytest.fixture(scope="module", params=CASES, ids=[f"{e.split('/')[1]}-{g}" for e, g in CASES])
-def case(request):
-    env_id, name = request.param
+def _case(env_id: str, name: str, backend: str):
+    """(symmetry, spaces with 2 latent fields, [(rho_obs, rho_act, rho_latent) per element])."""
     env = gym.make(env_id)
     sym = env.unwrapped.symmetry
-    G, obs_type, act_type = sym.to_escnn(name)
+    if backend == "escnn":
+        G, obs_type, act_type = sym.to_escnn(name)
+        standard = sym.escnn_standard_matrix
+    else:
+        G, obs_type, act_type = irreps.from_symmetry(sym, name)
+        standard = lambda group, e: group.standard_matrix(e)  # noqa: E731
     spaces = make_spaces(G, obs_type, act_type, latent_fields=2)
     mats = []
     for e in G.elements:
-        g = sym.escnn_standard_matrix(G, e)
+        g = standard(G, e)
         mats.append(tuple(torch.tensor(m, dtype=torch.float32)
                           for m in (sym.rho_obs(g), sym.rho_act(g), spaces.rho_latent(e))))
-    yield sym, spaces, mats
     env.close()
+    return sym, spaces, mats
+
+
+def _id(env_id: str, name: str, backend: str = "") -> str:
+    return "-".join(x for x in (env_id.split("/")[1], name, backend) if x)
+
+
+@pytest.fixture(scope="module", params=[pytest.param((*c, b), id=_id(*c, b), marks=[needs_escnn] * (b == "escnn"))
+                                        for c in CASES for b in ("escnn", "fourier")])
+def case(request):
+    return _case(*request.param)
+
+
+@pytest.fixture(scope="module", params=[pytest.param(c, id=_id(*c), marks=needs_escnn) for c in CASES])
+def escnn_case(request):
+    return _case(*request.param, "escnn")
 
 
 def _perturb(module: torch.nn.Module, seed: int = 0) -> None:
@@ -99,8 +122,8 @@ def test_nonequivariant_map_is_detected(case):
     assert worst > 1e-2
 
 
-def test_eval_cache_follows_inplace_updates_and_export(case):
-    _, spaces, _ = case
+def test_eval_cache_follows_inplace_updates_and_export(escnn_case):
+    _, spaces, _ = escnn_case
     g = spaces.group
     net = EscnnMLP(g, spaces.latent_act_repr(), [2, 3], spaces.latent_repr(), first_layer_norm_tanh=True)
     x = torch.randn(4, net.in_size)
@@ -130,8 +153,8 @@ def test_eval_cache_follows_inplace_updates_and_export(case):
     assert torch.allclose(plain(x), y_fresh, atol=1e-5)
 
 
-def test_state_dict_roundtrip_between_modes(case):
-    _, spaces, _ = case
+def test_state_dict_roundtrip_between_modes(escnn_case):
+    _, spaces, _ = escnn_case
     g = spaces.group
     a = EscnnMLP(g, spaces.latent_repr(), [2], spaces.act_repr)
     b = EscnnMLP(g, spaces.latent_repr(), [2], spaces.act_repr)
@@ -141,6 +164,7 @@ def test_state_dict_roundtrip_between_modes(case):
     assert torch.equal(a(x), b(x))
 
 
+@needs_escnn
 def test_param_count_formula_complex_irreps():
     """C8 has complex-type irreps (dim End = 2): the Schur count must still equal the real module."""
     from escnn import group as eg
@@ -177,11 +201,19 @@ def test_match_hidden_fields_hits_target():
 
 
 def test_errors():
+    sym = gym.make("GMDP/PointMass2D-v0").unwrapped.symmetry
+    G = irreps.from_symmetry(sym, "D4")[0]
+    with pytest.raises(ValueError, match="unknown equivariant backend 'jax'; allowed: escnn, fourier"):
+        build_equivariant_mlp("jax", G, G.regular_representation, [2], G.trivial_representation)
+    with pytest.raises(ValueError, match="unknown component kind"):
+        component_param_count("value", None, [1])
+
+
+@needs_escnn
+def test_escnn_mlp_errors():
     from escnn import group as eg
 
     G = eg.dihedral_group(4)
-    with pytest.raises(ValueError, match="unknown equivariant backend 'jax'; allowed: escnn, fourier"):
-        build_equivariant_mlp("jax", G, G.regular_representation, [2], G.trivial_representation)
     with pytest.raises(ValueError, match="hidden_fields must be positive"):
         EscnnMLP(G, G.regular_representation, [0], G.trivial_representation)
     with pytest.raises(ValueError, match="first_layer_norm_tanh"):
@@ -189,5 +221,3 @@ def test_errors():
     net = EscnnMLP(G, G.regular_representation, [2], G.trivial_representation)
     with pytest.raises(ValueError, match="last dimension 8"):
         net(torch.zeros(2, 5))
-    with pytest.raises(ValueError, match="unknown component kind"):
-        component_param_count("value", None, [1])
