@@ -8,7 +8,7 @@ APT_PKGS  := gfortran libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup sysdeps test demo bench clean
+.PHONY: setup sysdeps test test-numpy2 demo bench clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,25 @@ $(STAMP): pyproject.toml | sysdeps
 test: setup
 	$(VPY) -m pytest -q
 
+# The agents as `pip install ".[agents,bench]"` gives them, without escnn: a second venv with numpy >= 2
+# (nothing to compile) runs the agents' tests (those needing escnn skip) and an eq-tdmpc sweep with the
+# fourier backend. CI runs it after `make test`.
+NP2_VENV  ?= .venv-numpy2
+NP2_PY    := $(NP2_VENV)/bin/python
+NP2_TESTS := tests/agents tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_with_the_fourier_backend
+
+$(NP2_VENV)/.installed: pyproject.toml
+	@test -x $(NP2_PY) || $(PY) -m venv $(NP2_VENV)
+	$(NP2_PY) -m pip install -q -U pip
+	$(NP2_PY) -m pip install -q "$(TORCH_SPEC)"
+	$(NP2_PY) -m pip install -q ".[agents,bench,dev]"
+	@touch $@
+
+test-numpy2: $(NP2_VENV)/.installed
+	$(NP2_PY) -c "import importlib.util as u, numpy as np; assert np.lib.NumpyVersion(np.__version__) >= '2.0.0', \
+	  np.__version__; assert u.find_spec('escnn') is None, 'escnn is installed in $(NP2_VENV)'"
+	$(NP2_PY) -m pytest -q $(NP2_TESTS)
+
 # Small on purpose (<15 min on 2 cores): smoke-size networks, 6k env steps, eq-tdmpc with the octahedral
 # group (the default icosahedral one costs ~2.5x more), one run per core. Finished runs in DEMO_OUT are
 # skipped and partial ones resumed: `make demo DEMO_OUT=/tmp/demo` trains from scratch elsewhere.
@@ -45,4 +64,4 @@ demo: setup
 	$(VENV)/bin/gmdp-bench report $(DEMO_OUT)/runs --out $(DEMO_OUT)/report.md
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) $(NP2_VENV) .pytest_cache

@@ -110,6 +110,18 @@ def test_report(sweep: Path) -> None:
         assert "[" in cells[3] and cells[7] != "—" and int(cells[8].replace(",", "")) > 0
 
 
+def test_eq_tdmpc_with_the_fourier_backend(tmp_path: Path) -> None:
+    """``gmdp-bench run --algos eq-tdmpc:O --set backend=fourier``: the sweep that needs no escnn (numpy 2)."""
+    out = tmp_path / "fourier"
+    r = bench("run", "--algos", "eq-tdmpc:O", "--envs", ENV3D, "--seeds", "1", "--out", str(out), *TINY,
+              "--set", "backend=fourier")
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stdout + r.stderr[-3000:]
+    runs = benchmarks.load_runs(out)
+    config = json.loads((Path(runs["path"][0]) / "run.json").read_text())["config"]
+    assert config["backend"] == "fourier" and config["group"] == "O"
+    assert len(benchmarks.load(out)) == 2  # two evaluations
+
+
 def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
     ev = pd.read_csv(run_dir / "eval.csv")
     return list(zip(ev["env_step"].tolist(), ev["return"].tolist()))

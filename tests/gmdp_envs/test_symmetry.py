@@ -274,6 +274,18 @@ def test_import_is_numpy_only() -> None:
 
 
 # ---------------------------------------------------------------------- escnn
+def test_escnn_helpers_without_escnn_name_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gmdp_envs.symmetry import escnn_group
+
+    monkeypatch.setitem(sys.modules, "escnn", None)  # as if not installed: importing it fails
+    sym = point_mass_2d()
+    for call in (lambda: sym.to_escnn("D4"), lambda: escnn_group("O", 3)):
+        with pytest.raises(ImportError, match=r"needs escnn, which is not installed: pip install 'gmdp\[escnn\]'$"):
+            call()
+    with pytest.raises(ValueError, match="no tetrahedral group T"):  # what escnn lacks is said first
+        GeometricSymmetry.from_spec(3, "O(3)", [("p", "vector")], [("f", "vector")]).to_escnn("T")
+
+
 GROUPS_2D_ESCNN = [f"{k}{n}" for k in "CD" for n in range(1, 9)]
 GROUPS_3D_ESCNN = ["O", "Oh", "I", "Ih"]
 
