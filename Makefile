@@ -34,11 +34,12 @@ test: setup
 	$(VPY) -m pytest -q
 
 # The agents as `pip install ".[agents,bench]"` gives them, without escnn: a second venv with numpy >= 2
-# (nothing to compile) runs the agents' tests (those needing escnn skip) and an eq-tdmpc sweep with the
-# fourier backend. CI runs it after `make test`.
+# (nothing to compile) runs the equivariant agents' tests (those needing escnn skip), SAC's (SB3) and an
+# eq-tdmpc sweep with the fourier backend. CI runs it after `make test`.
 NP2_VENV  ?= .venv-numpy2
 NP2_PY    := $(NP2_VENV)/bin/python
-NP2_TESTS := tests/agents tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_with_the_fourier_backend
+NP2_TESTS := $(addprefix tests/agents/,test_irreps.py test_fourier.py test_eq_networks.py test_eq_agent.py \
+	test_interface.py test_sac.py) tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_with_the_fourier_backend
 
 $(NP2_VENV)/.installed: pyproject.toml
 	@test -x $(NP2_PY) || $(PY) -m venv $(NP2_VENV)

@@ -1,7 +1,9 @@
 """Equivariant TD-MPC (``agents.make("eq-tdmpc", env, group=...)``) and its G-equivariant building blocks.
 
 - :mod:`agents.equivariant.mlp`: ``build_equivariant_mlp(backend, group, in_repr, hidden_fields, out_repr)``;
-- :mod:`agents.equivariant.escnn_mlp`: the escnn backend (``EscnnMLP``);
+- :mod:`agents.equivariant.escnn_mlp`: the escnn backend (``EscnnMLP``; needs the ``gmdp[escnn]`` extra);
+- :mod:`agents.equivariant.fourier`: the fourier backend (``FourierMLP``), on the groups, real irreps and
+  field representations that :mod:`agents.equivariant.irreps` computes with numpy;
 - :mod:`agents.equivariant.networks`: encoder, dynamics, invariant reward/Q, policy on regular latent fields;
 - :mod:`agents.equivariant.agent`: ``EqTDMPC`` and ``EqTDMPCConfig``.
 

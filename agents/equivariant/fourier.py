@@ -18,9 +18,9 @@ innermost, ``(|G|, c, B)`` in the group basis. The isotypic basis is ordered
   ``bmm`` (the weight expanded with stride 0 over ``d``) without transposes.
 
 Groups and representations are :mod:`agents.equivariant.irreps` objects, computed with numpy from
-the env's symmetry (no escnn). Inputs and outputs are in their representation's own basis (for a
-field, the env's layout; for a regular field, one entry per group element, as in escnn, whose
-conventions the names below keep: "escnn basis"). Inputs and outputs that are direct sums
+the env's symmetry (no escnn). Inputs and outputs are in their representation's own basis: for a
+field the env's layout, for a regular field one entry per group element (escnn's conventions, so the
+names below say "escnn basis"). Inputs and outputs that are direct sums
 (:func:`agents.equivariant.irreps.directsum`, e.g. ``latent + action``) are
 cut into segments where their change of basis is block diagonal; runs of regular fields inside them
 (a latent of regular fields) use the cheap ``|G| x |G|`` transforms instead of a dense one.
@@ -777,12 +777,12 @@ def _benchmark(groups: Sequence[str], batch: int, rounds: int, with_escnn: bool)
     x = torch.randn(batch, 53)
     rows = []
     for name in groups:
+        if name not in ("O", "I", "Oh", "Ih") and not (name[:1] == "D" and name[1:].isdigit()):
+            raise ValueError(f"unknown benchmark group {name!r}; allowed: D<N>, O, I, Oh, Ih")
         dim = 2 if name.startswith("D") else 3
-        n_vec = 26 if dim == 2 else 17
+        n_vec = 26 if dim == 2 else 17  # vector fields, then scalars up to 53 inputs
         spec = [(f"v{i}", "vector") for i in range(n_vec)] + [(f"s{i}", "scalar") for i in range(53 - n_vec * dim)]
         sym = GeometricSymmetry.from_spec(dim, f"O({dim})", spec, [("a", "vector")])
-        if name not in ("O", "I", "Oh", "Ih") and not (dim == 2 and name[1:].isdigit()):
-            raise ValueError(f"unknown benchmark group {name!r}; allowed: D<N>, O, I, Oh, Ih")
         G, obs, _ = from_symmetry(sym, name)
         in_repr = directsum(obs)
         scale = math.sqrt(G.order())

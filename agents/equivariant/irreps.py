@@ -30,6 +30,7 @@ representation interface that the fourier backend and the parameter counting rea
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -291,17 +292,17 @@ class IrrepGroup:
         for irr in self._irreps:
             mult = int(round(chi @ irr.character / n))
             basis: list[np.ndarray] = []
-            for a in range(size):
-                for b in range(irr.size):
-                    if len(basis) == mult:
-                        break
-                    # Group average of the unit matrix E_ab: an intertwiner irr -> mats.
-                    x = np.einsum("gi,gj->ij", mats[:, :, a], irr.matrices[:, :, b]) / n
-                    for y in basis:
-                        x = x - np.sum(x * y) / irr.size * y
-                    norm2 = np.sum(x * x) / irr.size
-                    if norm2 > _TOL:
-                        basis.append(x / np.sqrt(norm2))  # x^T x = I (Schur, real type)
+            for a, b in itertools.product(range(size), range(irr.size)):
+                if len(basis) == mult:
+                    break
+                # Group average of the unit matrix E_ab: an intertwiner irr -> mats (Gram-Schmidt in the
+                # trace inner product; by Schur x^T y is a multiple of I for intertwiners x, y).
+                x = np.einsum("gi,gj->ij", mats[:, :, a], irr.matrices[:, :, b]) / n
+                for y in basis:
+                    x = x - np.sum(x * y) / irr.size * y
+                norm2 = np.sum(x * x) / irr.size
+                if norm2 > _TOL:
+                    basis.append(x / np.sqrt(norm2))  # x^T x = I
             ids += [irr.id] * mult
             cols += basis
         cob = _snap(np.concatenate(cols, axis=1))
@@ -346,7 +347,9 @@ def _gram_schmidt(candidates: np.ndarray, d: int) -> np.ndarray:
         for b in basis:
             v = v - (b @ v) * b
         norm = float(np.linalg.norm(v))
-        if norm > 1e-6 * scale:
+        # Residuals are ~1e-15 (dependent) or of the order of the columns: a wide margin keeps the choice
+        # stable under rounding, and the basis well conditioned.
+        if norm > 1e-4 * scale:
             basis.append(v / norm)
             if len(basis) == d:
                 return np.stack(basis, axis=1)
