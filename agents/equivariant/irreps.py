@@ -254,6 +254,9 @@ class IrrepGroup:
             copy = comp @ vecs[:, copies[0]]
             basis = _gram_schmidt((copy @ copy.T).T, d)
             mats = np.stack([basis.T @ self._left(basis, g) for g in range(n)])
+            # Entries that are 0 come out as ~1e-15 noise that differs between LAPACK builds and survives a
+            # cast to float32: exact zeros make the float32 layers the same everywhere.
+            mats[np.abs(mats) < 1e-10] = 0.0
             chi = np.trace(mats, axis1=1, axis2=2)
             if abs(chi @ chi / n - 1.0) > 1e-6 or not np.allclose(chi_iso, d * chi, atol=1e-6):
                 return None
