@@ -108,7 +108,8 @@ def load(path: str | Path, env: gym.Env) -> Any:
         raise CheckpointError(f"{path}: not an agent checkpoint (its 'algo' entry is {algo!r}; "
                               f"allowed: {', '.join(ALGOS)})")
     cls = agent_class(algo)
-    check_layout(ckpt, path, algo, cls.CHECKPOINT_FORMAT, cls.CHECKPOINT_ENTRIES)
+    check_layout(ckpt, path, algo, cls.CHECKPOINT_FORMAT, cls.CHECKPOINT_ENTRIES,
+                 getattr(cls, "CHECKPOINT_OPTIONAL", None))
     try:
         return cls._from_checkpoint(ckpt, env)
     except CheckpointError:

@@ -203,8 +203,10 @@ def read(path: str | Path) -> dict[str, Any]:
 
 
 def check_layout(ckpt: Mapping[str, Any], path: str | Path, algo: str, fmt: int,
-                 entries: Mapping[str, type | tuple[type, ...]]) -> None:
-    """Raise CheckpointError unless ``ckpt`` is of format ``fmt`` and has exactly ``entries`` (name -> type).
+                 entries: Mapping[str, type | tuple[type, ...]],
+                 optional: Mapping[str, type | tuple[type, ...]] | None = None) -> None:
+    """Raise CheckpointError unless ``ckpt`` is of format ``fmt`` and has exactly ``entries`` (name -> type),
+    plus any of ``optional`` (entries some configurations add, e.g. the fourier backend's basis version).
 
     An older format says so (it was written by an older gmdp), before its entries are looked at.
     """
@@ -216,13 +218,15 @@ def check_layout(ckpt: Mapping[str, Any], path: str | Path, algo: str, fmt: int,
                                   f"that wrote it")
         raise CheckpointError(f"{path}: {algo} checkpoint format {got!r} is not the format {fmt} this gmdp "
                               f"reads (a newer gmdp wrote it, or the file is damaged)")
+    optional = dict(optional or {})
     missing = [k for k in entries if k not in ckpt]
-    extra = [k for k in ckpt if k not in entries]
+    extra = [k for k in ckpt if k not in entries and k not in optional]
     if missing or extra:
         what = "; ".join(s for s in (missing and f"missing entries {', '.join(map(repr, missing))}",
                                      extra and f"unexpected entries {', '.join(map(repr, extra))}") if s)
         raise CheckpointError(f"{path}: not a {algo} checkpoint of format {fmt}: {what}")
-    for k, typ in entries.items():
+    present = {**entries, **{k: t for k, t in optional.items() if k in ckpt}}
+    for k, typ in present.items():
         if not isinstance(ckpt[k], typ) or (isinstance(ckpt[k], bool) and typ is int):
             names = " or ".join(t.__name__ for t in (typ if isinstance(typ, tuple) else (typ,)))
             raise CheckpointError(f"{path}: entry '{k}' is a {type(ckpt[k]).__name__}, expected {names}")

@@ -264,6 +264,9 @@ class EqTDMPC(TDMPC):
                 print(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
         return components
 
+    # Written only with the fourier backend (escnn checkpoints keep TD-MPC's layout).
+    CHECKPOINT_OPTIONAL: ClassVar[dict[str, Any]] = {"fourier_basis": int}
+
     def _state(self) -> dict[str, Any]:
         """TD-MPC's checkpoint plus, with the fourier backend, the version of its irrep bases."""
         state = super()._state()
