@@ -212,7 +212,13 @@ def _segments(group, spec) -> list[_Segment]:
 
 
 def _is_plain(*tensors) -> bool:
-    """Whether no tensor is wrapped by a torch.func transform (vmap, grad): then out= kernels may be used."""
+    """Whether the hand-written kernels may run: eager mode, no tensor wrapped by a torch.func transform.
+
+    Under ``torch.compile`` the composite ops are traced instead, so that the compiler sees (and can fuse)
+    every pass; the custom Functions' ``out=`` buffers would hide them from it.
+    """
+    if torch.compiler.is_compiling():
+        return False
     wrapped = torch._C._functorch.is_functorch_wrapped_tensor
     return not any(t is not None and wrapped(t) for t in tensors)
 
@@ -559,8 +565,10 @@ class FourierLinear(nn.Module):
         acc: dict[tuple[int, IrrepId], torch.Tensor] = {}
         for (o, r, i, n_out, n_in), w in zip(self._blocks, weights):
             w = w.reshape(n_out, n_in)
-            xb = blocks[i][r]
-            y = torch.matmul(w, xb)
+            xb, d = blocks[i][r], self._dims[r]
+            # Batch-innermost GEMMs, as the Function does: torch.compile lowers matmul(matrix, stack) to a
+            # GEMM over transposed copies of the activations instead.
+            y = torch.mm(w, xb[0]).unsqueeze(0) if d == 1 else torch.bmm(w.expand(d, n_out, n_in), xb)
             if r == self._trivial and (o, r) not in acc:
                 y = y + biases[o].reshape(1, -1, 1)
             acc[(o, r)] = y if (o, r) not in acc else acc[(o, r)] + y
