@@ -140,6 +140,7 @@ class _Segment:
             offset += n
         self.to_iso = np.asarray(cob_inv, dtype=np.float64)[order, :]
         self.from_iso = np.asarray(cob, dtype=np.float64)[:, order]
+        self.field_size = self.to_iso.shape[1]  # an int, so that forward passes read no numpy array (compile)
         self.start = int(start)
         self.size = pos * mult
         self.stop = self.start + self.size
@@ -151,7 +152,7 @@ class _Segment:
     def to_layout(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, size)`` escnn-basis slice -> the layer input layout (see class doc)."""
         if self.regular:
-            order = self.to_iso.shape[1]
+            order = self.field_size
             # escnn orders regular fields field-major, (B, c, |G|). Swapping only the two outer axes
             # copies contiguous runs of |G| (about twice as fast as a full transpose to (|G|, c, B));
             # the transposed view is then read directly by the first GEMM.

@@ -52,8 +52,10 @@ class CompiledFn:
     graphs: dict[tuple, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        import os, json  # EXPERIMENT ONLY
+        opts = json.loads(os.environ.get("GMDP_COMPILE_OPTIONS", "{}")) or None
         self._compiled = torch.compile(self.fn, dynamic=False, fullgraph=True, recompile_limit=self.max_graphs,
-                                       isolate_recompiles=True)
+                                       isolate_recompiles=True, options=opts)
 
     def __call__(self, *args: Any) -> Any:
         key = tuple(tuple(a.shape) if isinstance(a, torch.Tensor) else a for a in args)

@@ -37,7 +37,6 @@ CASES = [
 def _make(algo: str, env: gym.Env, **kw):
     if algo == "eq-tdmpc":
         pytest.importorskip("escnn")
-        kw["verbose"] = False
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return agents.make(algo, env, preset="smoke", seed=0, **{**TINY, **kw})
