@@ -689,6 +689,10 @@ class FourierMLP(nn.Module):
         out = torch.addcmul(shift, h2.reshape(self.order, c, batch), scale)
         return torch.tanh(out).reshape(self.order, c * batch)
 
+    # Under torch.compile every call is one nested region: its graph is compiled once per input shape and
+    # reused at every step of a rollout and by the twin Q heads (compiling is then several times cheaper).
+    # In eager mode the decorator only calls forward.
+    @torch.compiler.nested_compile_region
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map ``(B, in_repr.size)`` to ``(B, out_repr.size)`` (plain tensors, escnn's bases)."""
         if x.dim() != 2 or x.shape[1] != self.in_size:

@@ -42,8 +42,9 @@ def compile_support() -> str | None:
 class CompiledFn:
     """``fn`` under ``torch.compile`` (static shapes, one graph per input shapes, at most ``max_graphs``).
 
-    ``graphs`` maps the argument shapes of every call that compiled a graph to that call's wall time in
-    seconds (compilation of the forward and the backward graph, plus one execution). Call it like ``fn``.
+    ``graphs`` maps the tensor arguments' (shape, stride, requires_grad) of every call that compiled a graph
+    to that call's wall time in seconds (compilation of the forward and the backward graph, plus one
+    execution). Call it like ``fn``.
     """
 
     fn: Callable[..., Any]
@@ -52,13 +53,12 @@ class CompiledFn:
     graphs: dict[tuple, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        import os, json  # EXPERIMENT ONLY
-        opts = json.loads(os.environ.get("GMDP_COMPILE_OPTIONS", "{}")) or None
         self._compiled = torch.compile(self.fn, dynamic=False, fullgraph=True, recompile_limit=self.max_graphs,
-                                       isolate_recompiles=True, options=opts)
+                                       isolate_recompiles=True)
 
     def __call__(self, *args: Any) -> Any:
-        key = tuple(tuple(a.shape) if isinstance(a, torch.Tensor) else a for a in args)
+        # What the graphs are specialized on: the shapes, strides and autograd state of the tensors.
+        key = tuple((tuple(a.shape), a.stride(), a.requires_grad) if isinstance(a, torch.Tensor) else a for a in args)
         if key in self.graphs:
             return self._compiled(*args)
         t = time.perf_counter()
@@ -67,7 +67,7 @@ class CompiledFn:
             out = self._compiled(*args)
         self.graphs[key] = time.perf_counter() - t
         log.info("torch.compile: %s graph %d for shapes %s in %.1f s", self.name, len(self.graphs),
-                 [k for k in key if isinstance(k, tuple)], self.graphs[key])
+                 [k[0] for k in key if isinstance(k, tuple)], self.graphs[key])
         return out
 
     @property

@@ -95,11 +95,11 @@ def test_compiled_value_reads_live_parameters(compiled_agent) -> None:
     n = c.num_samples + num_pi_trajs(c.mixture_coef, c.num_samples)
     n *= 1 if agent._act_transforms() is None else agent._act_transforms().shape[0]
     gen = torch.Generator().manual_seed(2)
-    z = m.h(obs[None]).expand(n, -1)
     a = torch.rand(c.horizon, n, agent.act_dim, generator=gen) * 2 - 1
     noise = torch.randn(n, agent.act_dim, generator=gen)
     args = (c.discount, c.min_std, noise, c.noise_clip)
-    with torch.no_grad():
+    with torch.no_grad():  # as in the planner (the graph is specialized on it)
+        z = m.h(obs[None]).expand(n, -1)
         before = agent._value_fn(m, z, a, *args)
         _close(before, estimate_value(m, z, a, *args), "value")
         head = next(m.components["reward"].parameters())
@@ -108,6 +108,7 @@ def test_compiled_value_reads_live_parameters(compiled_agent) -> None:
         _close(after, estimate_value(m, z, a, *args), "value after an update")
         head.sub_(0.1)
     assert (after - before).abs().max() > 1e-3  # the control: the comparison sees a change of this size
+    assert agent.compile_stats()["value"]["graphs"] == 1  # the planner's graph (same shapes and strides)
 
 
 def test_compiled_update_losses_and_gradients_equal_eager(compiled_agent) -> None:
