@@ -18,6 +18,7 @@ import pandas as pd
 METRIC_NAMES = ("IQM", "Mean", "Median", "Optimality Gap")
 DEFAULT_REPS = 2000
 BASELINE_ALGO = "tdmpc"
+SCORE_LIMITS = (-0.02, 1.02)  # scores are return / 1000, in [0, 1]; a small margin keeps the ends visible
 
 
 def _as_frame(data: pd.DataFrame | str | os.PathLike[str]) -> pd.DataFrame:
@@ -36,34 +37,52 @@ def per_run_scores(df: pd.DataFrame) -> pd.DataFrame:
             .sort_values(["label", "env", "seed", "env_step"], ignore_index=True))
 
 
+def _final_at(scores: pd.DataFrame) -> tuple[int, np.ndarray]:
+    """The final step of one (label, env) and its runs' scores there, ordered by seed.
+
+    The final step is the last eval step that all its runs reached, so partial runs do not compare later
+    steps with earlier ones.
+    """
+    step = int(scores.groupby("seed")["env_step"].max().min())
+    return step, scores[scores["env_step"] == step].sort_values("seed")["score"].to_numpy()
+
+
 def final_score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str]]:
     """Final scores per label as a (runs, tasks) matrix, and the task (env) order.
 
-    Tasks are the envs every label has runs on. A run's final score is its score at the last eval step
-    that all runs of its (label, env) reached, so partial runs do not compare later steps with earlier
-    ones. rliable needs one run count per matrix: each label keeps its first ``n`` seeds in every env,
-    ``n`` being its smallest seed count over the tasks.
+    Tasks are the envs every label has runs on. A run's final score is its score at its (label, env)'s
+    final step (see :func:`final_steps`). rliable needs one run count per matrix: each label keeps its
+    first ``n`` seeds in every env, ``n`` being its smallest seed count over the tasks.
     """
+    mats, envs, _ = _final_scores(df)
+    return mats, envs
+
+
+def final_steps(df: pd.DataFrame) -> dict[tuple[str, str], int]:
+    """The final step of each (label, env) of the aggregates: the last eval step all its runs reached."""
+    return _final_scores(df)[2]
+
+
+def _final_scores(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str], dict[tuple[str, str], int]]:
     scores = per_run_scores(df)
     if not len(scores):
-        return {}, []
+        return {}, [], {}
     labels = sorted(scores["label"].unique())
     envs = sorted(set.intersection(*(set(scores.loc[scores["label"] == lb, "env"]) for lb in labels)))
     dropped = sorted(set(scores["env"]) - set(envs))
     if dropped:
         warnings.warn(f"envs not run by every algorithm are left out of the aggregates: {dropped}",
-                      stacklevel=2)
+                      stacklevel=3)
     out: dict[str, np.ndarray] = {}
+    steps: dict[tuple[str, str], int] = {}
     for lb in labels:
         cols = []
         for env in envs:
-            s = scores[(scores["label"] == lb) & (scores["env"] == env)]
-            final_step = s.groupby("seed")["env_step"].max().min()
-            at = s[s["env_step"] == final_step].sort_values("seed")
-            cols.append(at["score"].to_numpy())
+            steps[lb, env], col = _final_at(scores[(scores["label"] == lb) & (scores["env"] == env)])
+            cols.append(col)
         n = min(len(c) for c in cols)
         out[lb] = np.stack([c[:n] for c in cols], axis=1)
-    return out, envs
+    return out, envs, steps
 
 
 def _seeded(seed: int) -> None:
@@ -164,7 +183,9 @@ def _save(fig: Any, out: Path, name: str, formats: Sequence[str]) -> list[Path]:
         p = out / f"{name}.{fmt}"
         # Render to a temporary name and rename: a reader never sees a half-written figure.
         tmp = out / f".{name}.{os.getpid()}.tmp.{fmt}"
-        fig.savefig(tmp, bbox_inches="tight", dpi=150, format=fmt)
+        # No creation date in the PDF: the same data gives the same bytes (PNGs carry none anyway).
+        metadata = {"CreationDate": None} if fmt == "pdf" else None
+        fig.savefig(tmp, bbox_inches="tight", dpi=150, format=fmt, metadata=metadata)
         os.replace(tmp, p)
         paths.append(p)
     return paths
@@ -174,6 +195,40 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-._" else "_" for c in text)
 
 
+def _score_axis(axis: Any, step: float = 0.25) -> None:
+    """Scores (and P(improvement)) lie in [0, 1]: fixed limits, so that equal scores look equal in every
+    figure (autoscaling blew values near 0 up to 1e-11 ranges), and plain tick labels (no offset)."""
+    from matplotlib.ticker import FormatStrFormatter, MultipleLocator
+
+    axis.set_major_locator(MultipleLocator(step))
+    axis.set_major_formatter(FormatStrFormatter("%g"))
+    (axis.axes.set_xlim if axis.axis_name == "x" else axis.axes.set_ylim)(*SCORE_LIMITS)
+
+
+def _span(values: Sequence[int]) -> str:
+    lo, hi = min(values), max(values)
+    return f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"
+
+
+def _final_title(envs: Sequence[str], steps: Mapping[tuple[str, str], int], mats: Mapping[str, np.ndarray]
+                 ) -> str:
+    """What a figure of final scores summarizes: its envs, their final step(s) and the seeds per algorithm."""
+    seeds = [m.shape[0] for m in mats.values()]
+    where = envs[0] if len(envs) == 1 else f"{len(envs)} envs ({', '.join(envs)})"
+    return (f"{where}\nfinal score at {_span(list(steps.values()))} env steps, "
+            f"{_span(seeds)} seed{'s' if max(seeds) > 1 else ''} per algorithm")
+
+
+def _title(fig: Any, text: str, above_in: float, x: float = 0.5) -> None:
+    """A figure title ``above_in`` inches above the top of the axes area."""
+    fig.suptitle(text, x=x, y=1.0 + above_in / fig.get_figheight(), va="bottom", fontsize="x-large")
+
+
+def _caption(fig: Any, text: str, below_in: float, x: float = 0.5) -> None:
+    """A caption ``below_in`` inches below the bottom of the axes area (bbox_inches="tight" keeps it)."""
+    fig.text(x, -below_in / fig.get_figheight(), text, ha="center", va="top", fontsize="large")
+
+
 def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.PathLike[str],
                reps: int = DEFAULT_REPS, seed: int = 0, formats: Sequence[str] = ("png", "pdf")
                ) -> list[Path]:
@@ -181,6 +236,8 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
 
     Figures: ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``curve_<env>`` (IQM vs env steps,
     one per env), ``profile`` (performance profiles), ``improvement`` (P(eq > tdmpc); only when both exist).
+    Each is titled with its env(s), the step it summarizes and its seeds, and captioned with what its bands
+    and intervals are. The same data gives byte-identical files.
     """
     import matplotlib
 
@@ -195,15 +252,24 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     out.mkdir(parents=True, exist_ok=True)
     colors = _colors(df["label"].unique())
     written: list[Path] = []
+    mats, envs, steps = _final_scores(df)
+    title = _final_title(envs, steps, mats)
+    ci_text = f"95% stratified-bootstrap confidence intervals over runs (rliable, {reps} reps)"
 
     point, interval = aggregate_estimates(df, reps, seed)
     labels = sorted(point)
-    fig, _ = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
-                                                colors=colors, xlabel="Normalized score (return / 1000)",
-                                                subfigure_width=3.6,
-                                                # at least ~2 in tall, so the x label clears the ticks
-                                                row_height=max(0.5, 2.0 / len(labels)),
-                                                xlabel_y_coordinate=-0.15)
+    fig, axes = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
+                                                   colors=colors, xlabel="Normalized score (return / 1000)",
+                                                   subfigure_width=3.6,
+                                                   # at least ~2 in tall, so the x label clears the ticks
+                                                   row_height=max(0.5, 2.0 / len(labels)),
+                                                   xlabel_y_coordinate=-0.15)
+    for ax in np.ravel(axes):
+        _score_axis(ax.xaxis, step=0.5)  # four panels side by side: fewer ticks
+    # rliable centres its x label at 0.4 of the figure's width and titles each metric: align with those.
+    _title(fig, title, above_in=0.45, x=0.4)
+    _caption(fig, f"Bars: {ci_text}; line: point estimate. Optimality gap = 1 - score, lower is better.",
+             below_in=0.75, x=0.4)
     written += _save(fig, out, "aggregate", formats)
     plt.close(fig)
 
@@ -212,13 +278,17 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
         if not curves:
             continue
         fig, ax = plt.subplots(figsize=(7, 5))
-        for lb, (steps, pt, ci) in curves.items():
-            plot_utils.plot_sample_efficiency_curve(steps, {lb: pt}, {lb: ci}, algorithms=[lb],
+        for lb, (x, pt, ci) in curves.items():
+            plot_utils.plot_sample_efficiency_curve(x, {lb: pt}, {lb: ci}, algorithms=[lb],
                                                     colors=colors, ax=ax, xlabel="Environment steps",
                                                     ylabel="IQM normalized score", labelsize="large",
                                                     ticklabelsize="large")
-        ax.set_title(env)
+        _score_axis(ax.yaxis)
+        n_seeds = [int(df.loc[(df["env"] == env) & (df["label"] == lb), "seed"].nunique()) for lb in curves]
+        ax.set_title(f"{env}: IQM over {_span(n_seeds)} seed{'s' if max(n_seeds) > 1 else ''}")
         ax.legend(loc="best", fontsize="medium")
+        _caption(fig, f"Line: IQM over seeds of each run's mean evaluation score (return / 1000), at the "
+                      f"steps every seed reached.\nBand: {ci_text}.", below_in=0.05)
         written += _save(fig, out, f"curve_{_slug(env)}", formats)
         plt.close(fig)
 
@@ -228,7 +298,11 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
                                          xlabel=r"Normalized score $\tau$",
                                          ylabel=r"Fraction of runs with score $> \tau$",
                                          labelsize="large", ticklabelsize="large")
+    _score_axis(ax.xaxis)
+    _score_axis(ax.yaxis)
+    ax.set_title(title)
     ax.legend(loc="best", fontsize="medium")
+    _caption(fig, f"Band: {ci_text}.", below_in=0.05)
     written += _save(fig, out, "profile", formats)
     plt.close(fig)
 
@@ -236,6 +310,9 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     if p_imp:
         fig, ax = plt.subplots(figsize=(5, 1.0 + 0.6 * len(p_imp)))
         plot_utils.plot_probability_of_improvement(p_imp, ci_imp, ax=ax)
+        _title(fig, title, above_in=0.45)  # above rliable's "Algorithm X / Y" headers
+        _caption(fig, "P(X > Y): probability that a run of X has a higher final score than a run of Y.\n"
+                      f"Bars: {ci_text}; line: point estimate.", below_in=0.5)
         written += _save(fig, out, "improvement", formats)
         plt.close(fig)
     return written

@@ -8,10 +8,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.plots import DEFAULT_REPS, _seeded, per_run_scores
+from benchmarks.plots import DEFAULT_REPS, _final_at, _seeded, per_run_scores
 from benchmarks.store import load, load_runs
 
 THRESHOLD = 0.8  # "steps to 80% of the best final score"
+# Below this best final score, "80% of the best" is 80% of noise (a policy that learned nothing scores
+# ~1e-100 on the point masses): steps to 80% are then left out.
+MIN_BEST_SCORE = 0.1
 
 
 def _fmt_duration(seconds: float | None) -> str:
@@ -39,9 +42,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
         s = scores[scores["label"] == lb]
         if not len(s):
             continue
-        step = int(s.groupby("seed")["env_step"].max().min())
-        final_step[lb] = step
-        finals[lb] = s.loc[s["env_step"] == step].sort_values("seed")["score"].to_numpy()
+        final_step[lb], finals[lb] = _final_at(s)
         table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
         curves[lb] = table.mean(axis=0)
     best = max((float(v.mean()) for v in finals.values()), default=float("nan"))
@@ -62,7 +63,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                 {lb: x}, lambda m: np.array([metrics.aggregate_mean(m), metrics.aggregate_iqm(m)]), reps=reps)
             row.update(score=float(pt[lb][0]), iqm=float(pt[lb][1]), ci_low=float(ci[lb][0, 0]),
                        ci_high=float(ci[lb][1, 0]))
-            if np.isfinite(best) and best > 0:
+            if np.isfinite(best) and best >= MIN_BEST_SCORE:
                 curve = curves[lb]
                 hit = curve[curve >= THRESHOLD * best]
                 row["steps_to_80"] = int(hit.index[0]) if len(hit) else None
@@ -80,7 +81,8 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
              "Score = return / 1000, mean over the final evaluation's episodes, then over seeds; 95% CI by "
              f"stratified bootstrap over seeds (rliable, {reps} reps, seed {seed}). IQM over seeds. "
              f"Steps to {THRESHOLD:.0%}: first eval step where the seed-mean score reaches {THRESHOLD:.0%} "
-             "of the best final score in that env. Wall time and steps/s are per run (mean over seeds).", ""]
+             f"of the best final score in that env (— where that best is below {MIN_BEST_SCORE}: nothing "
+             "was learned). Wall time and steps/s are per run (mean over seeds).", ""]
     for env in sorted(runs["env"].dropna().unique()):
         t = env_table(df, runs, env, reps, seed)
         lines += [f"## {env}", "",

@@ -91,6 +91,64 @@ def test_make_plots_writes_png_and_pdf(tmp_path: Path) -> None:
     assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
 
 
+def test_replotting_the_same_data_gives_the_same_bytes(tmp_path: Path) -> None:
+    df = _frame(n_seeds=3)
+    first = plots.make_plots(df, tmp_path / "a", reps=100, seed=0)
+    second = plots.make_plots(df, tmp_path / "b", reps=100, seed=0)
+    assert [p.name for p in first] == [p.name for p in second]
+    for a, b in zip(first, second):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert all(b"/CreationDate" not in p.read_bytes() for p in first if p.suffix == ".pdf")
+    # control: other data gives other bytes
+    other = plots.make_plots(_frame(n_seeds=3, rng_seed=1), tmp_path / "c", reps=100, seed=0)
+    assert other[0].read_bytes() != first[0].read_bytes()
+
+
+def test_figures_say_what_they_summarize_and_score_axes_are_plain(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    import matplotlib.pyplot as plt
+
+    saved: dict[str, object] = {}
+    real_save = plots._save
+
+    def keep(fig, out, name, formats):
+        saved[name] = fig
+        return real_save(fig, out, name, formats)
+
+    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(plt, "close", lambda fig=None: None)  # keep the figures to inspect them
+    df = _frame(n_seeds=3)
+    df["score"] *= 1e-9  # nothing learned: autoscaled axes would show an offset like "1e-9"
+    plots.make_plots(df, tmp_path, reps=50, seed=0)
+    assert set(saved) == {"aggregate", "curve_GMDP_A-v0", "curve_GMDP_B-v0", "profile", "improvement"}
+    for name, fig in saved.items():
+        text = " ".join(t.get_text() for t in fig.findobj(lambda a: hasattr(a, "get_text")))
+        envs = [name.replace("curve_GMDP_", "GMDP/")] if name.startswith("curve") else list(ENVS)
+        assert all(e in text for e in envs) and "3 seeds" in text and "95%" in text, (name, text)
+        if not name.startswith("curve"):
+            assert "final score at 3,000 env steps" in text, (name, text)
+    agg, curve, prof = saved["aggregate"], saved["curve_GMDP_B-v0"], saved["profile"]
+    score_axes = [ax.xaxis for ax in agg.axes] + [curve.axes[0].yaxis, prof.axes[0].xaxis]
+    for axis in score_axes:
+        axis.axes.figure.canvas.draw()
+        lim = axis.axes.get_xlim() if axis.axis_name == "x" else axis.axes.get_ylim()
+        assert lim == plots.SCORE_LIMITS and axis.get_offset_text().get_text() == ""
+        labels = [t.get_text() for t in axis.get_ticklabels()]
+        assert labels and not any("e" in lb for lb in labels), labels
+
+
+def test_steps_to_80_only_when_something_was_learned(tmp_path: Path) -> None:
+    df = _frame(n_seeds=2)
+    df = df[df["env"] == ENVS[0]].copy()
+    runs = pd.DataFrame({"env": ENVS[0], "label": ["tdmpc", "eq-tdmpc-O"], "status": "done", "wall_s": 1.0,
+                         "steps_per_s": 1.0, "params": 1.0})
+    learned = report.env_table(df, runs, ENVS[0], reps=50).set_index("algorithm")
+    assert learned.loc["eq-tdmpc-O", "steps_to_80"] is not None
+    df["score"] *= 1e-3  # best final score 7e-4: "80% of the best" would be noise
+    flat = report.env_table(df, runs, ENVS[0], reps=50).set_index("algorithm")
+    assert flat["steps_to_80"].isna().all()
+
+
 def test_report_table_from_store(tmp_path: Path) -> None:
     df = _frame(n_seeds=2)
     for (label, algo, env, seed), g in df.groupby(["label", "algo", "env", "seed"]):
