@@ -59,8 +59,13 @@ def configure(num_threads: int) -> None:
     """What every agent applies when it is built: :func:`keep_freed_memory`, denormals flushed to zero,
     and ``torch.set_num_threads(num_threads)`` when positive (0 leaves torch's default alone)."""
     keep_freed_memory()
+    import numpy as np
     import torch
 
+    # NumPy measures (and caches) each float type's limits on first use and warns when the smallest
+    # subnormal reads as zero, which it does once denormals are flushed: measure them before.
+    for t in (np.float16, np.float32, np.float64, np.longdouble):
+        np.finfo(t)
     torch.set_flush_denormal(True)
     if num_threads > 0:
         torch.set_num_threads(num_threads)

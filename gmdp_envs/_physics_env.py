@@ -46,7 +46,8 @@ class DMControlTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         task: the dm_control task (its ``random`` is reseeded from ``self.np_random`` on reset).
         symmetry: the observation/action fields and exact symmetry group of the task.
         render_mode: ``None`` or ``"rgb_array"``.
-        width, height: size of rendered frames in pixels.
+        width, height: size of rendered frames in pixels. With ``render_mode="rgb_array"`` the model's
+            offscreen framebuffer is enlarged to fit them if needed (it is made at the first render).
         camera_id: MuJoCo camera used by `render` (index or name).
     """
 
@@ -75,6 +76,11 @@ class DMControlTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         self._width = int(width)
         self._height = int(height)
         self._camera_id = camera_id
+        if render_mode is not None:
+            # MuJoCo renders offscreen into a framebuffer of the model's <global offwidth/offheight> (640 x 480
+            # by default) and refuses larger frames; dm_control builds it at the first render, from these.
+            vis = physics.model.vis.global_
+            vis.offwidth, vis.offheight = max(vis.offwidth, self._width), max(vis.offheight, self._height)
         timestep = float(physics.model.opt.timestep)
         n_sub = CONTROL_TIMESTEP / timestep
         if abs(n_sub - round(n_sub)) > 1e-8:

@@ -369,10 +369,25 @@ def escnn_group(name: str, dim: int) -> Any:
     return _escnn_build(dim, name)[0]
 
 
+def _quiet_escnn_cache() -> None:
+    """Silence escnn's on-disk irrep cache, which prints ``[Memory]... Loading ...`` to stdout on every hit.
+
+    escnn 1.0.11 builds it with joblib ``Memory(verbose=2)`` for the octahedral and icosahedral irreps; a
+    verbosity of 0 keeps the cache and drops only those prints.
+    """
+    from escnn.group.groups import ico, octa  # noqa: PLC0415
+
+    for cached in (octa._build_octa_irrep_picklable, ico._build_ico_irrep_picklable):
+        if hasattr(cached, "_verbose"):  # a joblib MemorizedFunc (not a plain function if caching is off)
+            cached._verbose = 0
+
+
 @functools.lru_cache(maxsize=None)
 def _escnn_parent(dim: int) -> tuple[Any, dict[str, Any]]:
     """escnn's O(dim) and its representations of each field kind, in the standard basis of R^dim."""
     from escnn import group as eg  # noqa: PLC0415
+
+    _quiet_escnn_cache()
 
     # maximum_frequency 1 suffices: only the trivial, determinant and standard irreps are restricted.
     parent = eg.o2_group(1) if dim == 2 else eg.o3_group(1)

@@ -47,6 +47,20 @@ def test_rgb_array_frame_is_not_blank(env_id: str) -> None:
     env.close()
 
 
+def test_frames_larger_than_the_default_framebuffer_render() -> None:
+    # MuJoCo's default offscreen framebuffer is 640 x 480; the env enlarges it to the requested size.
+    env = gym.make("GMDP/PointMass3D-1ball-v0", render_mode="rgb_array", width=960, height=720)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (720, 960, 3) and frame.std() > 5.0
+    assert env.unwrapped.physics.model.vis.global_.offwidth == 960
+    env.close()
+    # control: the same physics without the env's enlargement refuses that size
+    small = gym.make("GMDP/PointMass3D-1ball-v0").unwrapped.physics
+    with pytest.raises(ValueError, match="offwidth|framebuffer|width"):
+        small.render(height=720, width=960)
+
+
 def test_render_without_mode_returns_none() -> None:
     env = gym.make("GMDP/PointMass2D-v0").unwrapped
     env.reset(seed=0)
