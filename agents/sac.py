@@ -226,6 +226,11 @@ class SAC:
                     self._row({})
                 return True
 
+        from stable_baselines3.common.logger import Logger
+
+        # SB3's default logger makes a tempdir/SB3-<time> folder even when it writes nothing; this one has
+        # no outputs (the callback above reads its values).
+        self.model.set_logger(Logger(folder=None, output_formats=[]))
         caller = _global_rng_state()
         _set_global_rng_state(self._rng)
         try:

@@ -16,7 +16,9 @@ import argparse
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
 
 import gmdp_envs
 
@@ -28,17 +30,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=500, help="SAC training steps (default 500)")
     p.add_argument("--group", default=None, help="finite group for the check (default: largest exact one)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1, as the agents' cpu presets: networks this small gain "
+                        "nothing from more, and on a busy machine torch's spinning threads slow it down ~20x)")
     args = p.parse_args(argv)
     if args.env not in gym.registry or not args.env.startswith("GMDP/"):
         p.error(f"--env must be a GMDP id; allowed: {', '.join(gmdp_envs.ENV_IDS)}")
     if args.steps < 1:
         p.error("--steps must be >= 1")
+    if args.threads < 1:
+        p.error("--threads must be >= 1")
     return args
 
 
 def main(argv: list[str] | None = None) -> float:
     """Train, print the symmetry, check one transformed transition; return its worst error."""
     args = parse_args(argv)
+    torch.set_num_threads(args.threads)
     env = gym.make(args.env)
     sym = env.unwrapped.symmetry  # wrappers do not forward attributes: go through .unwrapped
     print(sym)
@@ -52,6 +60,7 @@ def main(argv: list[str] | None = None) -> float:
         seed=args.seed,
         verbose=0,
     )
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes a tempdir/SB3-<time> folder
     model.learn(total_timesteps=args.steps)
     obs, _ = env.reset(seed=args.seed + 100)
     done, total = False, 0.0
