@@ -1,17 +1,20 @@
-"""``gmdp-bench``: run benchmark sweeps into a results store, follow them, plot and report them.
+"""gmdp-bench: run benchmark sweeps into a results store, follow them, plot and report them.
 
-    gmdp-bench list
-    gmdp-bench run --algos eq-tdmpc:O,tdmpc --envs GMDP/PointMass3D-1ball-v0 --seeds 5 --out runs
-    gmdp-bench status runs
-    gmdp-bench plot runs --out runs/plots
-    gmdp-bench report runs
+examples:
+  gmdp-bench list
+  gmdp-bench run --algos eq-tdmpc:O,tdmpc --envs GMDP/PointMass3D-1ball-v0 --seeds 5 --out runs
+  gmdp-bench status runs
+  gmdp-bench plot runs --out runs/plots
+  gmdp-bench report runs
 
-Exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (nothing written).
+exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (nothing written).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import os
 import sys
 from pathlib import Path
@@ -62,7 +65,9 @@ def _add_bootstrap_args(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (exposed for documentation and tests)."""
-    p = _Parser(prog="gmdp-bench", description=__doc__.split("\n\n")[0],
+    # The module docstring is the help text: plain text, its examples kept as written.
+    head, _, rest = __doc__.partition("\n\n")
+    p = _Parser(prog="gmdp-bench", description=head, epilog=rest,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -85,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                               + "; eval every steps/10.")
     r.add_argument("--algos", required=True,
                    help="comma list; a group per eq algorithm as NAME:GROUP, e.g. eq-tdmpc:O,eq-tdmpc:I,tdmpc")
-    r.add_argument("--envs", required=True, help="comma list of env ids (see `gmdp-bench list`)")
+    r.add_argument("--envs", required=True, help="comma list of env ids (see: gmdp-bench list)")
     seeds = r.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
     seeds.add_argument("--seed-list", help="explicit seeds, e.g. 0,3,7")
@@ -103,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--launcher", choices=("local", "ray"), default="local", help="default local")
     r.add_argument("--address", help="Ray cluster address (host:port or auto); default: start a local one")
     r.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
-                   help="progress bars (auto: when stderr is a terminal)")
+                   help="progress bars (auto: when stderr is a terminal); one line per evaluation and per "
+                        "finished run is logged to stderr in any case")
 
     s = sub.add_parser("status", help="state of every run in DIR",
                        description="Each run's state: done, running, partial (last step), failed (reason).")
@@ -171,6 +177,8 @@ def _check_existing(specs: list, out: Path) -> None:
 def cmd_run(a: argparse.Namespace) -> int:
     """Validate the whole sweep, then run it."""
     from benchmarks import spec
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
     from benchmarks.launchers import run_sweep
 
     try:
@@ -183,9 +191,11 @@ def cmd_run(a: argparse.Namespace) -> int:
         _check_existing(specs, out)
     except SpecError as e:
         return _fail(str(e))
-    show = {"auto": None, "always": True, "never": False}[a.progress]
-    results = run_sweep(specs, out, launcher=a.launcher, workers=a.workers, address=a.address,
-                        show_progress=show)
+    show = sys.stderr.isatty() if a.progress == "auto" else a.progress == "always"
+    # With bars on screen, log lines are written above them instead of through them.
+    with logging_redirect_tqdm() if show else contextlib.nullcontext():
+        results = run_sweep(specs, out, launcher=a.launcher, workers=a.workers, address=a.address,
+                            show_progress=show)
     counts: dict[str, int] = {}
     for r in results:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
@@ -275,6 +285,9 @@ def cmd_report(a: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of ``gmdp-bench``; returns the exit code."""
     args = build_parser().parse_args(argv)
+    # The package logs (per-eval progress, notes on the input); the command line shows them on stderr.
+    logging.basicConfig(format="%(message)s", stream=sys.stderr)
+    logging.getLogger("benchmarks").setLevel(logging.INFO)
     if args.command == "list":
         return cmd_list()
     if args.command == "run":

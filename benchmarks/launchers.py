@@ -7,6 +7,7 @@ but the shared results directory (on a cluster: a shared file system).
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import sys
@@ -19,17 +20,26 @@ from benchmarks.spec import RunSpec
 from benchmarks.store import RunFiles, RunLock, RunLocked
 
 LAUNCHERS = ("local", "ray")
+logger = logging.getLogger(__name__)
 _POLL_S = 0.5
 
 
 class SweepProgress:
-    """tqdm bars: one for the sweep (runs finished) and one per active run (env steps, eval, steps/s, ETA)."""
+    """What a sweep shows while it runs.
+
+    Always: one log line per evaluation of a run (step, mean return, speed, time since the run started) and
+    one per finished run, on the ``benchmarks`` logger, so that a log file or CI output follows training.
+    With ``enabled`` (a terminal): also tqdm bars, one for the sweep (runs finished) and one per active run
+    (env steps, last eval, steps/s, ETA).
+    """
 
     def __init__(self, specs: Sequence[RunSpec], root: Path, enabled: bool) -> None:
         self.root = root
         self.enabled = enabled
         self.bars: dict[str, Any] = {}
         self._shown: dict[str, tuple[Any, ...]] = {}
+        self._logged: dict[str, int] = {}  # last eval step logged, per run
+        self._started: dict[str, float] = {}
         self._free_positions: list[int] = []
         self._next_position = 1
         self.overall = None
@@ -40,6 +50,9 @@ class SweepProgress:
             self.overall = tqdm(total=len(specs), desc="sweep", unit="run", position=0, dynamic_ncols=True)
 
     def start(self, spec: RunSpec) -> None:
+        """A worker started ``spec``: evals it already has (a resumed run) are not logged again."""
+        self._logged[spec.run_id] = max(RunFiles(self.root / spec.run_id).eval_steps(), default=-1)
+        self._started[spec.run_id] = time.monotonic()
         if not self.enabled:
             return
         pos = self._free_positions.pop(0) if self._free_positions else self._next_position
@@ -47,18 +60,40 @@ class SweepProgress:
         self.bars[spec.run_id] = self._tqdm(total=spec.steps, desc=spec.run_id[:48], unit="step",
                                             position=pos, leave=False, dynamic_ncols=True)
 
-    def poll(self, run_ids: Sequence[str]) -> None:
-        if not self.enabled:
+    def _log_evals(self, spec: RunSpec, prog: dict[str, Any] | None) -> None:
+        """Log every eval of ``spec`` recorded since the last one logged (read from its eval.csv)."""
+        rid = spec.run_id
+        if prog is not None and int(prog.get("eval_step") or -1) <= self._logged.get(rid, -1):
+            return  # nothing new (the progress file names the newest eval step)
+        ev = RunFiles(self.root / rid).read_eval()
+        if not len(ev):
             return
-        for rid in run_ids:
-            bar = self.bars.get(rid)
+        from tqdm import tqdm
+
+        elapsed = tqdm.format_interval(time.monotonic() - self._started.get(rid, time.monotonic()))
+        sps = (prog or {}).get("steps_per_s")
+        speed = f", {sps:.0f} steps/s" if sps is not None else ""
+        for step, returns in ev[ev["env_step"] > self._logged.get(rid, -1)].groupby("env_step")["return"]:
+            logger.info("   eval  %s  step %s/%s  return %.1f (mean of %d)%s, %s elapsed",
+                        rid, f"{int(step):,}", f"{spec.steps:,}", float(returns.mean()), len(returns), speed,
+                        elapsed)
+            self._logged[rid] = int(step)
+
+    def poll(self, specs: Sequence[RunSpec]) -> None:
+        """Read the active runs' progress files: log new evals, redraw the bars."""
+        for spec in specs:
+            rid = spec.run_id
             prog = RunFiles(self.root / rid).read_progress()
-            if bar is None or not prog:
+            if not prog:
+                continue
+            self._log_evals(spec, prog)
+            bar = self.bars.get(rid)
+            if bar is None:
                 continue
             n = int(prog.get("env_step") or 0)
             state = (n, prog.get("last_eval"), prog.get("steps_per_s"))
             if self._shown.get(rid) == state:
-                continue  # nothing new: do not redraw (keeps logs short when stderr is a file)
+                continue  # nothing new: do not redraw
             self._shown[rid] = state
             if n != bar.n:
                 bar.update(n - bar.n)
@@ -72,21 +107,23 @@ class SweepProgress:
             bar.refresh()
 
     def finish(self, spec: RunSpec, result: dict[str, Any]) -> None:
+        """Log the run's last evals and its outcome; free its bar."""
+        if spec.run_id in self._started:
+            self._log_evals(spec, None)
         msg = f"{result['status']:>7}  {spec.run_id}"
         if result.get("error"):
             msg += f"  ({result['error']})"
-        if not self.enabled:
-            print(msg, file=sys.stderr, flush=True)
-            return
         bar = self.bars.pop(spec.run_id, None)
         if bar is not None:
             self._free_positions.append(bar.pos if bar.pos >= 0 else -bar.pos)
             self._free_positions.sort()
             bar.close()
-        self.overall.write(msg, file=sys.stderr)
-        self.overall.update(1)
+        logger.info("%s", msg)
+        if self.overall is not None:
+            self.overall.update(1)
 
     def close(self) -> None:
+        """Close every bar."""
         for bar in self.bars.values():
             bar.close()
         if self.overall is not None:
@@ -145,7 +182,7 @@ def run_local(specs: Sequence[RunSpec], root: Path, workers: int = 1,
                     progress.start(spec)
             time.sleep(_POLL_S)
             if progress:
-                progress.poll(list(active))
+                progress.poll([spec for _, spec in active.values()])
             for rid, (p, spec) in list(active.items()):
                 if p.exitcode is not None:
                     p.join()
@@ -196,7 +233,7 @@ def run_ray(specs: Sequence[RunSpec], root: Path, address: str | None = None,
         while by_ref:
             done, _ = ray.wait(list(by_ref), num_returns=1, timeout=_POLL_S)
             if progress:
-                progress.poll([s.run_id for s in by_ref.values()])
+                progress.poll(list(by_ref.values()))
             for ref in done:
                 spec = by_ref.pop(ref)
                 try:

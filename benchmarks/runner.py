@@ -330,6 +330,7 @@ def _evaluate(agent: Any, eval_env: Any, spec: RunSpec, files: RunFiles, step: i
     files.put_eval(step, returns, wall_time=time.time())
     meta["last_eval"] = float(np.mean(returns))
     progress["last_eval"] = meta["last_eval"]
+    progress["eval_step"] = step  # the sweep's progress logs one line per new eval step
     progress["env_step"] = step
 
 

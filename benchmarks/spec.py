@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import logging
+import math
 import os
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -21,6 +23,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from benchmarks.store import algo_label, run_id
+
+logger = logging.getLogger(__name__)
 
 # Keys with their own flag; --set must not shadow them (the run id and the agent's seed would disagree).
 RESERVED_KEYS = ("group", "seed", "preset")
@@ -290,6 +294,24 @@ def type_overrides(algos: Sequence[AlgoSpec], raw: Mapping[str, str],
     return out
 
 
+def _round_to_action_repeat(every: int, algos: Sequence[AlgoSpec], typed: Mapping[AlgoSpec, Mapping[str, Any]],
+                            preset: str, given: bool) -> int:
+    """``every`` rounded up to a multiple of every selected algorithm's action repeat (with a note).
+
+    An agent learns whole agent steps of ``action_repeat`` env steps, so an eval interval that is not a
+    multiple of it would put the evaluations at uneven env steps.
+    """
+    repeats = {a.text: int(getattr(_resolve(a, preset, typed[a]), "action_repeat", 1)) for a in algos}
+    unit = math.lcm(*repeats.values())
+    rounded = -(-every // unit) * unit
+    if rounded != every:
+        which = ", ".join(f"{k} {v}" for k, v in repeats.items() if v > 1)
+        what = f"--eval-every {every:,}" if given else f"the default eval interval (steps/10 = {every:,})"
+        logger.warning("note: %s is not a multiple of the action repeat (%s): evaluating every %s env steps",
+                       what, which, f"{rounded:,}")
+    return rounded
+
+
 def check_groups(algos: Sequence[AlgoSpec], envs: Sequence[str]) -> None:
     """Every group must be available for every env of the sweep (2D groups for 2D tasks, etc.)."""
     for a in algos:
@@ -341,6 +363,7 @@ def build_sweep(algos: str, envs: str, n_seeds: int | None = None, seed_list: st
     every = -(-n_steps // DEFAULT_N_EVALS) if eval_every is None else eval_every
     if every < 1:
         raise SpecError(f"--eval-every must be >= 1, got {every}")
+    every = _round_to_action_repeat(every, algo_specs, typed, preset, given=eval_every is not None)
     n_eps = DEFAULT_EVAL_EPISODES.get(preset, 5) if eval_episodes is None else eval_episodes
     if n_eps < 1:
         raise SpecError(f"--eval-episodes must be >= 1, got {n_eps}")

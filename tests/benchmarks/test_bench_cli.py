@@ -107,12 +107,27 @@ def test_eq_group_parsed_into_label() -> None:
     assert runs[0].run_id.startswith("eq-tdmpc-O__")
 
 
+def test_eval_every_is_rounded_to_the_action_repeat_with_a_note(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level("WARNING", logger="benchmarks"):
+        (run,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 1000, 250, 1)  # action repeat 4
+    assert run.eval_every == 252
+    (note,) = [r.getMessage() for r in caplog.records]
+    assert "--eval-every 250" in note and "tdmpc 4" in note and "252" in note
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="benchmarks"):
+        runs = spec.build_sweep("tdmpc,sac", ENV3D, 1, None, "smoke", 1000, 300, 1)  # 4 and 1
+    assert [r.eval_every for r in runs] == [300, 300] and not caplog.records  # a multiple already: no note
+    (run,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 1000, 250, 1, ["action_repeat=5"])
+    assert run.eval_every == 250  # the repeat of the resolved config counts
+
+
 def test_help_and_list_via_console_script() -> None:
     env = {**os.environ, "MUJOCO_GL": "egl"}
     exe = [sys.executable, "-m", "benchmarks.cli"]
     for cmd in (["--help"], ["run", "--help"], ["status", "--help"], ["plot", "--help"], ["report", "--help"]):
         r = subprocess.run(exe + cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
         assert r.returncode == 0 and "usage: gmdp-bench" in r.stdout, (cmd, r.stderr)
+        assert "``" not in r.stdout and ":func:" not in r.stdout, r.stdout  # plain text, not RST
     r = subprocess.run(exe + ["run", "--help"], capture_output=True, text=True, cwd=ROOT, env=env)
     assert "--set rule" in r.stdout and "--launcher" in r.stdout
     r = subprocess.run(exe + ["list"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -46,7 +47,22 @@ def sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
               "--out", str(out), *TINY)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "4 done" in r.stdout
+    (out.parent / "stderr.log").write_text(r.stderr)  # what a log file of the sweep would hold
     return out
+
+
+def test_sweep_logs_one_line_per_eval_and_per_run(sweep: Path) -> None:
+    # --progress never (as when stderr is a log file): no bars, but every eval and every finished run
+    log = (sweep.parent / "stderr.log").read_text().splitlines()
+    evals = [ln.split() for ln in log if ln.split()[:1] == ["eval"]]
+    assert sorted((w[1], w[3]) for w in evals) == sorted((p.name, f"{s}/600") for p in sweep.iterdir()
+                                                         if p.is_dir() for s in (300, 600))
+    runs = {p.name: RunFiles(p).read_eval() for p in sweep.iterdir() if p.is_dir()}
+    for w in evals:  # the logged return is the run's recorded mean return at that step
+        ev = runs[w[1]]
+        assert float(w[5]) == pytest.approx(ev.loc[ev["env_step"] == int(w[3].split("/")[0]), "return"].mean(),
+                                            abs=0.051)
+    assert sorted(ln.split()[1] for ln in log if ln.split()[:1] == ["done"]) == sorted(runs)
 
 
 def test_sweep_store_contents(sweep: Path) -> None:
@@ -94,6 +110,10 @@ def test_plot(sweep: Path, tmp_path: Path) -> None:
     for stem in ("aggregate", f"curve_{slug}", "profile", "improvement"):
         for ext in ("png", "pdf"):
             assert f"{stem}.{ext}" in names and (out / f"{stem}.{ext}").stat().st_size > 1000
+    # plotting the same runs again gives the same bytes (a committed figure stays clean in git)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    r = bench("plot", str(sweep), "--out", str(out), "--reps", "200")
+    assert r.returncode == 0 and {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
 def test_report(sweep: Path) -> None:
@@ -268,6 +288,8 @@ def ray_head(tmp_path_factory: pytest.TempPathFactory):
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+        shutil.rmtree(temp_dir, ignore_errors=True)  # Ray's session files: the test leaves no folder behind
+        assert not temp_dir.exists()
 
 
 @pytest.mark.slow
