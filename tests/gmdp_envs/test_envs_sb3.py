@@ -19,6 +19,18 @@ sb3 = pytest.importorskip("stable_baselines3")
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "sb3_sac_symmetry.py"
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread, as the agents and the example use (torch's default, every core, ran these tiny
+    networks ~20x slower on a busy 2-core machine)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def test_sac_smoke_on_point_mass_3d() -> None:
     env = gym.make("GMDP/PointMass3D-1ball-v0")
     model = sb3.SAC(
@@ -41,14 +53,25 @@ def test_sac_smoke_on_point_mass_3d() -> None:
     assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
 
 
-def test_example_script_runs(capsys: pytest.CaptureFixture[str]) -> None:
+def test_example_script_runs_as_documented(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    import tempfile
+
+    import torch
+
     spec = importlib.util.spec_from_file_location("sb3_sac_symmetry", EXAMPLE)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    err = module.main(["--steps", "120", "--env", "GMDP/PointMass3D-1ball-v0"])
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where SB3 would put an SB3-<time> folder
+    torch.set_num_threads(2)  # (the fixture restores the count)
+    err = module.main([])  # the defaults, as `python examples/sb3_sac_symmetry.py` runs it
+    assert torch.get_num_threads() == 1  # like the agents' cpu presets: one torch thread
     out = capsys.readouterr().out
     assert "exact group O(3)" in out and "ball0_force" in out
-    assert "SAC after 120 steps" in out
+    assert "SAC after 500 steps" in out
     assert err < 1e-5
+    assert not list(tmp_path.glob("SB3-*"))
     with pytest.raises(SystemExit):
         module.parse_args(["--env", "CartPole-v1"])
+    with pytest.raises(SystemExit):
+        module.parse_args(["--threads", "0"])

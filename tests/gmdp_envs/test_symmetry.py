@@ -361,3 +361,23 @@ def test_escnn_factory_groups_map_to_matrices(escnn_groups: dict) -> None:
     np.testing.assert_allclose(r, [[0.0, -1.0], [1.0, 0.0]], atol=1e-12)  # generator: counter-clockwise 90 degrees
     f = escnn_standard_matrix(eg.dihedral_group(4), eg.dihedral_group(4).element((1, 0)))
     np.testing.assert_allclose(f, [[1.0, 0.0], [0.0, -1.0]], atol=1e-12)  # the flip is y -> -y
+
+
+_BUILD_O_AND_I = """
+from gmdp_envs.point_mass_3d import make_symmetry
+sym = make_symmetry(1)
+for name in ("O", "I"):
+    G, obs_type, act_type = sym.to_escnn(name)
+    G.regular_representation  # builds every irrep (escnn's on-disk cache is read here)
+"""
+
+
+def test_escnn_groups_are_built_without_printing() -> None:
+    # In a fresh process: escnn caches its groups in memory, so only the first build reads its disk cache.
+    r = subprocess.run([sys.executable, "-c", _BUILD_O_AND_I], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout == "" and "[Memory]" not in r.stderr
+    # control: escnn's own cache prints when the group is built without going through gmdp_envs
+    r = subprocess.run([sys.executable, "-c", "from escnn.group import octa_group; octa_group().regular_representation"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "[Memory]" in r.stdout
