@@ -22,7 +22,7 @@ import gymnasium as gym
 from agents.config import field_names
 
 ALGOS: tuple[str, ...] = ("tdmpc", "eq-tdmpc", "sac")
-PRESETS: tuple[str, ...] = ("paper", "cpu", "smoke")
+PRESETS: tuple[str, ...] = ("paper", "cpu", "demo", "smoke")
 
 # name -> "module:Class"; imported only when used.
 _REGISTRY: dict[str, str] = {

@@ -85,6 +85,7 @@ class SACConfig(RunConfig):
 SAC_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu": {"net_arch": "128,128", "batch_size": 128, "num_threads": 1},
+    "demo": {"net_arch": "128,128", "batch_size": 128, "num_threads": 1},  # presets are shared: as cpu
     "smoke": {"net_arch": "32,32", "batch_size": 32, "learning_starts": 50, "buffer_size": 20_000,
               "num_threads": 1},
 }

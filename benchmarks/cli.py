@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
     seeds.add_argument("--seed-list", help="explicit seeds, e.g. 0,3,7")
     r.add_argument("--steps", type=_steps, help="environment steps per run (counting action repeat)")
-    r.add_argument("--preset", default="cpu", help="agent preset: paper, cpu or smoke (default cpu)")
+    r.add_argument("--preset", default="cpu", help="agent preset: paper, cpu, demo or smoke (default cpu)")
     r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable); see the rule below")
     r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default steps/10)")

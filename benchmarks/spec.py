@@ -29,8 +29,8 @@ logger = logging.getLogger(__name__)
 # Keys with their own flag; --set must not shadow them (the run id and the agent's seed would disagree).
 RESERVED_KEYS = ("group", "seed", "preset")
 # Default training length and eval protocol per preset (overridable by --steps/--eval-every/--eval-episodes).
-DEFAULT_STEPS = {"paper": 500_000, "cpu": 100_000, "smoke": 2_000}
-DEFAULT_EVAL_EPISODES = {"paper": 10, "cpu": 5, "smoke": 1}
+DEFAULT_STEPS = {"paper": 500_000, "cpu": 100_000, "demo": 12_000, "smoke": 2_000}
+DEFAULT_EVAL_EPISODES = {"paper": 10, "cpu": 5, "demo": 2, "smoke": 1}
 DEFAULT_N_EVALS = 10
 
 

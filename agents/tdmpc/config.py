@@ -97,6 +97,24 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "batch_size": 128,
         "num_threads": 1,
     },
+    # `make demo`: learns GMDP/Reacher-easy-v0 in about 12k env steps, within minutes on 2 cores. Small
+    # networks; 6k env steps of random actions (their data holds rewards for every seed we tried), then
+    # 1,500 updates on them at once; the horizon and noise schedules run over the first 10k env steps.
+    "demo": {
+        "enc_dim": 32,
+        "mlp_dim": 32,
+        "latent_dim": 16,
+        "num_samples": 64,
+        "num_elites": 8,
+        "iterations": 3,
+        "batch_size": 64,
+        "seed_steps": 1500,
+        "seed_updates": 1500,
+        "std_schedule_steps": 2500,
+        "horizon_schedule_steps": 2500,
+        "max_buffer_size": 100_000,
+        "num_threads": 1,
+    },
     # Tiny: tests and smoke sweeps (a 2000-env-step run takes seconds).
     "smoke": {
         "enc_dim": 32,

@@ -14,7 +14,9 @@ ENV = "GMDP/PointMass2D-v0"
 
 def test_names() -> None:
     assert agents.ALGOS == ("tdmpc", "eq-tdmpc", "sac")
-    assert agents.PRESETS == ("paper", "cpu", "smoke")
+    assert agents.PRESETS == ("paper", "cpu", "demo", "smoke")
+    for algo in agents.ALGOS:  # presets are shared by name: every agent defines every one
+        assert tuple(agents.agent_class(algo).PRESETS) == agents.PRESETS, algo
     fields = agents.config_fields("tdmpc")
     assert {"preset", "seed", "action_repeat", "horizon", "num_samples", "mlp_dim"} <= set(fields)
     assert "net_arch" in agents.config_fields("sac")
@@ -32,7 +34,7 @@ def test_make_errors_list_the_allowed_values() -> None:
     env = gym.make(ENV)
     with pytest.raises(ValueError, match="unknown algo 'ppo'; allowed: tdmpc, eq-tdmpc, sac"):
         agents.make("ppo", env)
-    with pytest.raises(ValueError, match="unknown preset 'huge'; allowed: paper, cpu, smoke"):
+    with pytest.raises(ValueError, match="unknown preset 'huge'; allowed: paper, cpu, demo, smoke"):
         agents.make("tdmpc", env, preset="huge")
     with pytest.raises(ValueError, match="unknown override 'horizn'.*valid names:.*horizon"):
         agents.make("tdmpc", env, preset="smoke", horizn=3)

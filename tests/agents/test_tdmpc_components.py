@@ -49,7 +49,7 @@ def test_resolve_config_applies_preset_then_overrides() -> None:
 def test_resolve_config_errors_name_the_problem() -> None:
     with pytest.raises(ValueError, match="unknown override 'batchsize'.*valid names: .*batch_size"):
         resolve_config(TDMPCConfig, TDMPC_PRESETS, "cpu", {"batchsize": 3})
-    with pytest.raises(ValueError, match="unknown preset 'fast'; allowed: paper, cpu, smoke"):
+    with pytest.raises(ValueError, match="unknown preset 'fast'; allowed: paper, cpu, demo, smoke"):
         resolve_config(TDMPCConfig, TDMPC_PRESETS, "fast", {})
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         resolve_config(TDMPCConfig, TDMPC_PRESETS, "cpu", {"horizon": 0}).validate()
