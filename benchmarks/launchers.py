@@ -27,7 +27,7 @@ _POLL_S = 0.5
 class SweepProgress:
     """What a sweep shows while it runs.
 
-    Always: one log line per evaluation of a run (step, mean return, speed, time since the run started) and
+    Always: one log line per evaluation of a run (step, mean return, time since the run started) and
     one per finished run, on the ``benchmarks`` logger, so that a log file or CI output follows training.
     With ``enabled`` (a terminal): also tqdm bars, one for the sweep (runs finished) and one per active run
     (env steps, last eval, steps/s, ETA).
@@ -71,12 +71,9 @@ class SweepProgress:
         from tqdm import tqdm
 
         elapsed = tqdm.format_interval(time.monotonic() - self._started.get(rid, time.monotonic()))
-        sps = (prog or {}).get("steps_per_s")
-        speed = f", {sps:.0f} steps/s" if sps is not None else ""
         for step, returns in ev[ev["env_step"] > self._logged.get(rid, -1)].groupby("env_step")["return"]:
-            logger.info("   eval  %s  step %s/%s  return %.1f (mean of %d)%s, %s elapsed",
-                        rid, f"{int(step):,}", f"{spec.steps:,}", float(returns.mean()), len(returns), speed,
-                        elapsed)
+            logger.info("   eval  %s  step %s/%s  return %.1f (mean of %d), %s elapsed",
+                        rid, f"{int(step):,}", f"{spec.steps:,}", float(returns.mean()), len(returns), elapsed)
             self._logged[rid] = int(step)
 
     def poll(self, specs: Sequence[RunSpec]) -> None:
