@@ -22,27 +22,38 @@ sysdeps:
 	  else echo "error: missing system packages: $$missing (install them with apt-get as root)" >&2; exit 1; fi; \
 	fi
 
+# TORCH_INDEX_URL: where torch comes from, e.g. https://download.pytorch.org/whl/cpu for the CPU-only build
+# (the default index serves the large CUDA build on Linux).
+TORCH_INDEX_URL ?=
+
 $(STAMP): pyproject.toml | sysdeps
-	@test -x $(VPY) || $(PY) -m venv $(VENV)
+	@test -x $(VPY) || { echo "==> creating $(VENV) with $(PY)"; $(PY) -m venv $(VENV); }
+	@echo "==> updating pip"
 	$(VPY) -m pip install -q -U pip
-	# pinned first: on our machines this is the local CPU build (an open `torch` range could pull a CUDA build)
-	$(VPY) -m pip install -q "$(TORCH_SPEC)"
-	$(VPY) -m pip install -q -e ".[all]"
+	@# pinned first: on our machines this is the local CPU build (an open `torch` range could pull a CUDA build)
+	@echo "==> installing $(TORCH_SPEC)$(if $(TORCH_INDEX_URL), from $(TORCH_INDEX_URL)) (the largest download)"
+	$(VPY) -m pip install $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL)) "$(TORCH_SPEC)"
+	@echo "==> installing gmdp and its extras .[all] (editable)"
+	$(VPY) -m pip install -e ".[all]"
 	@touch $(STAMP)
+	@echo "==> installed: run $(VENV)/bin/gmdp-bench, or 'source $(VENV)/bin/activate' first"
 
 test: setup
 	$(VPY) -m pytest -q
 
-# Small on purpose (<15 min on 2 cores): smoke-size networks, 6k env steps, eq-tdmpc with the octahedral
-# group (the default icosahedral one costs ~2.5x more), one run per core. Finished runs in DEMO_OUT are
-# skipped and partial ones resumed: `make demo DEMO_OUT=/tmp/demo` trains from scratch elsewhere.
-DEMO_OUT ?= results/demo
-DEMO_RUN := --envs GMDP/PointMass3D-1ball-v0 --seeds 2 --preset smoke --steps 6000 --eval-every 1500 \
-	--eval-episodes 2 --workers 2 --threads 1 --out $(DEMO_OUT)/runs
+# Trains from scratch every time (its runs, figures and report in DEMO_OUT are replaced; DEMO_OUT is
+# git-ignored): tdmpc and eq-tdmpc (dihedral group D4, fourier backend) on GMDP/Reacher-easy-v0 at preset
+# `demo`, 2 seeds, one run per core. See the README's "make demo" section for what to expect.
+DEMO_OUT ?= demo-out
+DEMO_RUN := --envs GMDP/Reacher-easy-v0 --seeds 2 --preset demo --set backend=fourier --steps 12000 \
+	--eval-every 3000 --eval-episodes 2 --workers 2 --threads 1 --out $(DEMO_OUT)/runs
 demo: setup
-	$(VENV)/bin/gmdp-bench run --algos eq-tdmpc:O,tdmpc $(DEMO_RUN)
+	@test -n "$(strip $(DEMO_OUT))" || { echo "error: DEMO_OUT is empty" >&2; exit 2; }
+	rm -rf $(DEMO_OUT)/runs $(DEMO_OUT)/plots $(DEMO_OUT)/report.md
+	$(VENV)/bin/gmdp-bench run --algos eq-tdmpc:D4,tdmpc $(DEMO_RUN)
 	$(VENV)/bin/gmdp-bench plot $(DEMO_OUT)/runs --out $(DEMO_OUT)/plots
 	$(VENV)/bin/gmdp-bench report $(DEMO_OUT)/runs --out $(DEMO_OUT)/report.md
+	@echo "==> demo done: report $(DEMO_OUT)/report.md, figures $(DEMO_OUT)/plots/"
 
 clean:
 	rm -rf $(VENV) .pytest_cache
