@@ -98,8 +98,9 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "num_threads": 1,
     },
     # `make demo`: learns GMDP/Reacher-easy-v0 in about 12k env steps, within minutes on 2 cores. Small
-    # networks; 6k env steps of random actions (their data holds rewards for every seed we tried), then
-    # 1,500 updates on them at once; the horizon and noise schedules run over the first 10k env steps.
+    # networks; 6k env steps of random actions (they reach the target for each of the 8 seeds checked;
+    # on the point masses most seeds never do), then 1,500 updates on them at once; the horizon and
+    # noise schedules run over the first 10k env steps.
     "demo": {
         "enc_dim": 32,
         "mlp_dim": 32,

@@ -181,8 +181,8 @@ def _csv(s: str) -> list[str]:
     return [x.strip() for x in s.split(",") if x.strip()]
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser (exposed for tests of the documented commands)."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="GMDP/PointMass2D-v0")
     p.add_argument("--presets", default="cpu,paper", help="comma-separated presets")
@@ -197,6 +197,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every agent")
     p.add_argument("--profile", action="store_true",
                    help="also time one plan + update per variant operator by operator (CPU ms per kind of op)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    p = build_parser()
     args = p.parse_args(argv)
     import agents
     import gmdp_envs
