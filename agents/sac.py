@@ -87,6 +87,7 @@ class SACConfig(RunConfig):
 SAC_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu": {"net_arch": "128,128", "batch_size": 128, "num_threads": 1},
+    "demo": {"net_arch": "128,128", "batch_size": 128, "num_threads": 1},  # presets are shared: as cpu
     "smoke": {"net_arch": "32,32", "batch_size": 32, "learning_starts": 50, "buffer_size": 20_000,
               "num_threads": 1},
 }
@@ -284,6 +285,11 @@ class SAC:
                     self._row({})
                 return True
 
+        from stable_baselines3.common.logger import Logger
+
+        # SB3's default logger makes a tempdir/SB3-<time> folder even when it writes nothing; this one has
+        # no outputs (the callback above reads its values).
+        self.model.set_logger(Logger(folder=None, output_formats=[]))
         caller = _global_rng_state()
         _set_global_rng_state(self._rng)
         try:
