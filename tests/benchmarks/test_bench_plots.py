@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from benchmarks import plots, report
-from benchmarks.store import RunFiles
+from benchmarks.store import PROBE_COLUMNS, RunFiles
 
 ENVS = ("GMDP/A-v0", "GMDP/B-v0")
 STEPS = (1000, 2000, 3000)
@@ -30,7 +30,7 @@ def _frame(n_seeds: int = 5, rng_seed: int = 0) -> pd.DataFrame:
                         ret = 1000 * np.clip(skill * (k + 1) / len(STEPS) + rng.normal(0, 0.1), 0, 1)
                         rows.append({"algo": algo, "label": label, "env": env, "seed": seed, "env_step": step,
                                      "episode": ep, "return": ret, "score": ret / 1000})
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows).assign(**{c: np.nan for c in PROBE_COLUMNS})  # as the store loads runs without a probe
 
 
 def test_final_score_matrices_shape_and_values() -> None:
