@@ -15,25 +15,26 @@ kind               representation
 :class:`GeometricSymmetry` bundles the fields with the largest group the MDP is exactly symmetric under
 (``exact_group``), builds the block-diagonal representation matrices :meth:`~GeometricSymmetry.rho_obs` /
 :meth:`~GeometricSymmetry.rho_act`, hands out finite groups as element matrices
-(:meth:`~GeometricSymmetry.group`) and converts all of it to escnn (:meth:`~GeometricSymmetry.to_escnn`).
+(:meth:`~GeometricSymmetry.group`) and converts all of it to escnn (:meth:`~GeometricSymmetry.to_escnn`, through
+:mod:`gmdp_envs.escnn_bridge`).
 
-This module imports numpy only; escnn is imported inside the escnn helpers, so third-party agents can use the
-symmetry without torch or escnn installed.
+This module imports numpy only; escnn is imported only when :meth:`~GeometricSymmetry.to_escnn` is called, so
+third-party agents can use the symmetry without torch or escnn installed.
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from gmdp_envs import escnn_bridge
 from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
 
-__all__ = ["KINDS", "Field", "make_fields", "GeometricSymmetry", "escnn_group", "escnn_standard_matrix"]
+__all__ = ["KINDS", "Field", "make_fields", "GeometricSymmetry"]
 
 #: The field kinds, in the order of the table above.
 KINDS: tuple[str, ...] = ("scalar", "pseudoscalar", "vector", "pseudovector")
@@ -274,31 +275,20 @@ class GeometricSymmetry:
 
     # ------------------------------------------------------------------ escnn
     def to_escnn(self, name: str) -> tuple[Any, Any, Any]:
-        """``(G, obs_type, act_type)``: escnn group and field types on ``escnn.gspaces.no_base_space(G)``.
+        """``(G, obs_type, act_type)``: the escnn group ``name`` and the field types of observation and action.
 
         For every element ``e`` of ``G``, with ``g = escnn_standard_matrix(G, e)``,
-        ``obs_type.representation(e) == rho_obs(g)`` and ``act_type.representation(e) == rho_act(g)``.
-        ``G`` is the escnn singleton of the group: ``C{N}`` -> ``cyclic_group(N)``, ``D{N}`` ->
-        ``dihedral_group(N)`` (flip ``y -> -y``), ``O`` -> ``octa_group()``, ``Oh`` -> ``full_octa_group()``,
-        ``I`` -> ``ico_group()``, ``Ih`` -> ``full_ico_group()``; escnn has no ``T`` (ValueError). Each field
-        gets one representation, in field order: O(d)'s trivial, determinant, standard and determinant-twisted
-        standard representations restricted to ``G``. Imports escnn (the ``gmdp[escnn]`` extra; ImportError
-        naming it if missing); the first build of a group may take seconds (escnn caches its bases on disk).
+        ``obs_type.representation(e) == rho_obs(g)`` and ``act_type.representation(e) == rho_act(g)``. Needs
+        the ``gmdp[escnn]`` extra (ImportError naming it); escnn has no ``T``. See
+        :func:`gmdp_envs.escnn_bridge.field_types`.
         """
-        self.group(name)  # validate the name before importing escnn
-        _subgroup_id(self.dim, name)  # and refuse T, which escnn lacks, whether or not escnn is installed
-        _require_escnn("GeometricSymmetry.to_escnn")
-        from escnn import nn  # noqa: PLC0415 - lazy on purpose, see module docstring
-
-        G, reps = _escnn_build(self.dim, name)
-        gspace = _escnn_gspace(self.dim, name)
-        obs_type = nn.FieldType(gspace, [reps[f.kind] for f in self.obs_fields])
-        act_type = nn.FieldType(gspace, [reps[f.kind] for f in self.act_fields])
-        return G, obs_type, act_type
+        self.group(name)  # validate the name (this symmetry's message) before anything escnn
+        kinds = ([f.kind for f in self.obs_fields], [f.kind for f in self.act_fields])
+        return escnn_bridge.field_types(self.dim, name, *kinds)
 
     def escnn_standard_matrix(self, group: Any, element: Any) -> np.ndarray:
         """``(dim, dim)`` orthogonal matrix of an element of a group returned by :meth:`to_escnn`."""
-        return escnn_standard_matrix(group, element)
+        return escnn_bridge.escnn_standard_matrix(group, element)
 
     # ------------------------------------------------------------------ printing
     def __repr__(self) -> str:
@@ -337,121 +327,3 @@ class GeometricSymmetry:
 
     def __hash__(self) -> int:
         return hash((self.dim, self.exact_group, self.obs_fields, self.act_fields))
-
-
-# ---------------------------------------------------------------------- escnn helpers (lazy escnn import)
-# Every escnn group handed out is a subgroup of escnn's O(2)/O(3), kept with its inclusion map, so an element's
-# standard matrix is O(d)'s standard representation of its image. Keyed by id(): escnn groups are singletons
-# (the groups built here are the very objects escnn's factories return, e.g. escnn.group.dihedral_group(4)).
-_ESCNN_PARENTS: dict[int, tuple[Any, Any, Any]] = {}
-_ESCNN_3D_NAMES = {"Octahedral": "O", "FullOctahedral": "Oh", "Icosahedral": "I", "FullIcosahedral": "Ih"}
-
-
-def escnn_standard_matrix(group: Any, element: Any) -> np.ndarray:
-    """``(dim, dim)`` orthogonal matrix of ``element`` of an escnn group.
-
-    ``group`` is a group returned by ``GeometricSymmetry.to_escnn`` / :func:`escnn_group`, or the same object
-    from escnn's factories: ``cyclic_group(N)`` (rotations by ``2 pi k / N``), ``dihedral_group(N)`` (flip
-    ``y -> -y``), ``octa_group()``, ``full_octa_group()``, ``ico_group()``, ``full_ico_group()``.
-    """
-    entry = _ESCNN_PARENTS.get(id(group))
-    if entry is None or entry[0] is not group:
-        name = getattr(group, "name", None)
-        dim, our_name = (2, name) if parse_planar_name(name) else (3, _ESCNN_3D_NAMES.get(name))
-        if our_name is not None and _escnn_build(dim, our_name)[0] is group:
-            entry = _ESCNN_PARENTS[id(group)]
-        else:
-            raise ValueError(
-                f"unknown escnn group {name!r}: allowed are escnn's cyclic_group(N), dihedral_group(N), "
-                f"octa_group(), full_octa_group(), ico_group(), full_ico_group() (see GeometricSymmetry.to_escnn)"
-            )
-    _, parent_std, inclusion = entry
-    return np.asarray(parent_std(inclusion(element)), dtype=np.float64)
-
-
-def escnn_group(name: str, dim: int) -> Any:
-    """The escnn group for the finite group ``name`` in ``dim`` (2D ``"C{N}"``, ``"D{N}"``; 3D ``"O"``, ``"Oh"``,
-    ``"I"``, ``"Ih"``). Imports escnn (the ``gmdp[escnn]`` extra)."""
-    finite_group(name, dim)  # validate
-    _require_escnn("escnn_group")
-    return _escnn_build(dim, name)[0]
-
-
-def _require_escnn(what: str) -> None:
-    """ImportError in one line, naming the extra to install, when escnn is missing."""
-    try:
-        import escnn  # noqa: F401, PLC0415
-    except ImportError:
-        raise ImportError(f"{what} needs escnn, which is not installed: pip install 'gmdp[escnn]'") from None
-
-
-@functools.lru_cache(maxsize=None)
-def _escnn_parent(dim: int) -> tuple[Any, dict[str, Any]]:
-    """escnn's O(dim) and its representations of each field kind, in the standard basis of R^dim."""
-    from escnn import group as eg  # noqa: PLC0415
-
-    # maximum_frequency 1 suffices: only the trivial, determinant and standard irreps are restricted.
-    parent = eg.o2_group(1) if dim == 2 else eg.o3_group(1)
-    std = parent.standard_representation()
-    if dim == 2:
-        # det(g) g = Q g Q^T with Q the rotation by 90 degrees (it commutes with rotations, negates reflections).
-        q = np.array([[0.0, -1.0], [1.0, 0.0]])
-        pseudo = eg.change_basis(std, q, name="gmdp_pseudovector")
-    else:
-        # O(3) irrep (0, 1): SO(3)'s l=1 irrep with trivial inversion; same basis change as the standard rep.
-        pseudo = eg.change_basis(parent.irrep(0, 1), std.change_of_basis, name="gmdp_pseudovector")
-    reps = {
-        "scalar": parent.trivial_representation,
-        "pseudoscalar": parent.irrep(1, 0),  # the O(d) irrep that is -1 on reflections: the determinant
-        "vector": std,
-        "pseudovector": pseudo,
-    }
-    return parent, reps
-
-
-@functools.lru_cache(maxsize=None)
-def _escnn_gspace(dim: int, name: str) -> Any:
-    from escnn import gspaces  # noqa: PLC0415
-
-    return gspaces.no_base_space(_escnn_build(dim, name)[0])
-
-
-def _subgroup_id(dim: int, name: str) -> tuple:
-    if dim == 2:
-        kind, n = parse_planar_name(name)
-        # O(2) ids: (None, N) = C_N; (axis, N) = D_N whose reflection axis is at angle axis/2 (0: y -> -y).
-        return (None, n) if kind == "C" else (0.0, n)
-    if name == "T":
-        raise ValueError(
-            "escnn 1.0.11 provides no tetrahedral group T (neither O(3) nor its ico/octa subgroups build it); "
-            f"use one of {[n for n in GROUPS_3D if n != 'T']} (T is still available as a numpy FiniteGroup)"
-        )
-    return (name.endswith("h"), "octa" if name.startswith("O") else "ico")
-
-
-@functools.lru_cache(maxsize=None)
-def _escnn_build(dim: int, name: str) -> tuple[Any, dict[str, Any]]:
-    """(G, {kind: escnn Representation of G}) with the representations restricted from O(dim)."""
-    from escnn.group import dihedral_group, directsum  # noqa: PLC0415
-
-    parent, parent_reps = _escnn_parent(dim)
-    std = parent_reps["vector"]
-    if dim == 2 and name == "D1":
-        # O(2)'s (0., 1) subgroup is escnn's cyclic_group(2) object, the same one as C2 (a rotation by pi):
-        # one escnn group cannot carry two meanings, so D1 uses dihedral_group(1) with its own inclusion.
-        G = dihedral_group(1)
-        triv, sign = G.irrep(0, 0), G.irrep(1, 0)
-        reps = {
-            "scalar": triv,
-            "pseudoscalar": sign,
-            "vector": directsum([triv, sign], name="gmdp_vector"),  # the flip is diag(1, -1)
-            "pseudovector": directsum([sign, triv], name="gmdp_pseudovector"),  # det(F) F = diag(-1, 1)
-        }
-        _ESCNN_PARENTS[id(G)] = (G, std, lambda e: parent.element((int(e.value[0]), 0.0)))
-        return G, reps
-    sub_id = _subgroup_id(dim, name)
-    G, inclusion, _ = parent.subgroup(sub_id)
-    reps = {kind: parent.restrict_representation(sub_id, rep) for kind, rep in parent_reps.items()}
-    reps["scalar"] = G.trivial_representation  # the same map, without a needless change of basis
-    _ESCNN_PARENTS[id(G)] = (G, std, inclusion)
-    return G, reps

@@ -1,4 +1,4 @@
-"""GeometricSymmetry: fields, representations, exactness, printing, validation and agreement with escnn."""
+"""GeometricSymmetry: fields, representations, exactness, printing and validation (escnn: test_escnn_bridge.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gmdp_envs.groups import finite_group
-from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, escnn_standard_matrix, make_fields
+from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
 
 def reacher_like(exact: str = "O(2)") -> GeometricSymmetry:
@@ -266,110 +266,8 @@ def test_equality_and_hash() -> None:
 
 def test_import_is_numpy_only() -> None:
     code = (
-        "import sys, gmdp_envs, gmdp_envs.symmetry, gmdp_envs.groups\n"
+        "import sys, gmdp_envs, gmdp_envs.symmetry, gmdp_envs.groups, gmdp_envs.escnn_bridge\n"
         "bad = [m for m in ('torch', 'escnn') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
-
-
-# ---------------------------------------------------------------------- escnn
-def test_escnn_helpers_without_escnn_name_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
-    from gmdp_envs.symmetry import escnn_group
-
-    monkeypatch.setitem(sys.modules, "escnn", None)  # as if not installed: importing it fails
-    sym = point_mass_2d()
-    for call in (lambda: sym.to_escnn("D4"), lambda: escnn_group("O", 3)):
-        with pytest.raises(ImportError, match=r"needs escnn, which is not installed: pip install 'gmdp\[escnn\]'$"):
-            call()
-    with pytest.raises(ValueError, match="no tetrahedral group T"):  # what escnn lacks is said first
-        GeometricSymmetry.from_spec(3, "O(3)", [("p", "vector")], [("f", "vector")]).to_escnn("T")
-
-
-GROUPS_2D_ESCNN = [f"{k}{n}" for k in "CD" for n in range(1, 9)]
-GROUPS_3D_ESCNN = ["O", "Oh", "I", "Ih"]
-
-
-@pytest.fixture(scope="session")
-def escnn_groups() -> dict:
-    """Build each escnn group once per session (the first ico build can take ~10 s; bases are cached on disk)."""
-    pytest.importorskip("escnn")
-    built: dict = {}
-
-    def get(sym: GeometricSymmetry, name: str):
-        key = (sym.dim, name, id(sym))
-        if key not in built:
-            built[key] = sym.to_escnn(name)
-        return built[key]
-
-    return {"get": get}
-
-
-CASES_ESCNN = (
-    [("reacher", n) for n in GROUPS_2D_ESCNN]
-    + [("point_mass_2d", n) for n in GROUPS_2D_ESCNN]
-    + [("spatial", n) for n in GROUPS_3D_ESCNN]
-)
-_SYM_INSTANCES = {k: f() for k, f in SYMS.items()}
-
-
-@pytest.mark.parametrize("sym_name,group_name", CASES_ESCNN)
-def test_to_escnn_agrees_with_rho(escnn_groups: dict, sym_name: str, group_name: str) -> None:
-    from escnn import gspaces
-
-    sym = _SYM_INSTANCES[sym_name]
-    G, obs_type, act_type = escnn_groups["get"](sym, group_name)
-    assert obs_type.size == sym.obs_dim and act_type.size == sym.act_dim
-    assert obs_type.gspace.fibergroup is G and isinstance(obs_type.gspace, gspaces.GSpace)
-    assert len(obs_type.representations) == len(sym.obs_fields)
-    mats = np.stack([sym.escnn_standard_matrix(G, e) for e in G.elements])
-    # escnn's element set is exactly the numpy group's element set
-    assert sym.group(group_name).same_elements(mats)
-    worst = 0.0
-    for e, g in zip(G.elements, mats):
-        worst = max(
-            worst,
-            np.abs(obs_type.representation(e) - sym.rho_obs(g)).max(),
-            np.abs(act_type.representation(e) - sym.rho_act(g)).max(),
-        )
-    assert worst < 1e-6, worst
-    # and the matrices compose like the escnn elements do
-    for a in G.elements[:4]:
-        for b in G.elements[-4:]:
-            np.testing.assert_allclose(
-                sym.escnn_standard_matrix(G, a @ b), sym.escnn_standard_matrix(G, a) @ sym.escnn_standard_matrix(G, b), atol=1e-9
-            )
-
-
-def test_to_escnn_distinguishes_d1_from_c2(escnn_groups: dict) -> None:
-    sym = _SYM_INSTANCES["point_mass_2d"]
-    g_d1, _, _ = escnn_groups["get"](sym, "D1")
-    g_c2, _, _ = escnn_groups["get"](sym, "C2")
-    assert g_d1 is not g_c2  # one escnn object cannot mean both the flip and the half turn
-    assert sym.group("D1").same_elements(np.stack([escnn_standard_matrix(g_d1, e) for e in g_d1.elements]))
-    assert sym.group("C2").same_elements(np.stack([escnn_standard_matrix(g_c2, e) for e in g_c2.elements]))
-
-
-def test_to_escnn_errors(escnn_groups: dict) -> None:
-    from escnn import group as eg
-
-    sym3 = _SYM_INSTANCES["spatial"]
-    with pytest.raises(ValueError, match="escnn 1.0.11 provides no tetrahedral group T"):
-        sym3.to_escnn("T")
-    with pytest.raises(ValueError, match="unknown group 'D4' for dim 3"):
-        sym3.to_escnn("D4")
-    with pytest.raises(ValueError, match="unknown escnn group 'SO\\(2\\)'"):
-        escnn_standard_matrix(eg.so2_group(1), eg.so2_group(1).identity)
-
-
-def test_escnn_factory_groups_map_to_matrices(escnn_groups: dict) -> None:
-    """Groups straight from escnn's factories (the same singletons to_escnn returns) map to matrices too."""
-    from escnn import group as eg
-
-    for grp, name, dim in [(eg.dihedral_group(3), "D3", 2), (eg.cyclic_group(5), "C5", 2), (eg.full_octa_group(), "Oh", 3)]:
-        mats = np.stack([escnn_standard_matrix(grp, e) for e in grp.elements])
-        assert finite_group(name, dim).same_elements(mats)
-    r = escnn_standard_matrix(eg.dihedral_group(4), eg.dihedral_group(4).element((0, 1)))
-    np.testing.assert_allclose(r, [[0.0, -1.0], [1.0, 0.0]], atol=1e-12)  # generator: counter-clockwise 90 degrees
-    f = escnn_standard_matrix(eg.dihedral_group(4), eg.dihedral_group(4).element((1, 0)))
-    np.testing.assert_allclose(f, [[1.0, 0.0], [0.0, -1.0]], atol=1e-12)  # the flip is y -> -y
