@@ -5,8 +5,6 @@ VPY       := $(VENV)/bin/python
 STAMP     := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
 APT_PKGS  := gfortran libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
-export MUJOCO_GL ?= egl
-export PYOPENGL_PLATFORM ?= egl
 
 .PHONY: setup sysdeps test test-numpy2 demo bench clean
 

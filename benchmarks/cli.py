@@ -12,14 +12,9 @@ Exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (not
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Sequence
-
-# Headless by default: MuJoCo otherwise tries GLFW/X11 (and warns) when an env module loads. Set before
-# any env import; worker processes inherit it.
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 from benchmarks.spec import DEFAULT_EVAL_EPISODES, DEFAULT_STEPS, SpecError
 

@@ -1,9 +1,11 @@
-"""Pick MuJoCo's OpenGL backend on headless machines before dm_control is imported.
+"""The one place MuJoCo's OpenGL backend is chosen, before dm_control is imported.
 
-dm_control, with MUJOCO_GL unset, tries GLFW first, which warns on every import on a machine with
-no display. Where there is no display we choose EGL (or OSMesa) ourselves if its library exists; an
-explicit MUJOCO_GL always wins, and nothing is set where neither library is found (non-rendering
-use keeps working).
+dm_control reads ``MUJOCO_GL`` once, when it is first imported, and with it unset tries GLFW first, which
+warns on every import on a machine with no display. `gmdp_envs` calls :func:`choose_gl_backend` on import,
+so before any of its env modules imports dm_control; the CLI, the benchmarks and the tests rely on that
+choice and set none of their own. An explicit ``MUJOCO_GL`` always wins; where there is no display we
+choose EGL (or OSMesa) if its library exists; nothing is set where there is a display (dm_control's own
+choice, GLFW, is right) or where neither library is found (non-rendering use keeps working).
 """
 
 from __future__ import annotations

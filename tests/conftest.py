@@ -1,12 +1,11 @@
-"""Test-wide setup: headless rendering must be chosen before dm_control is first imported; a pickle payload
-for the tests that check that loading a checkpoint runs no code from it."""
-import os
+"""Test-wide setup: the library's MuJoCo GL backend choice, made before any test module imports dm_control
+(and inherited by the subprocesses tests start); a pickle payload for the tests that check that loading a
+checkpoint runs no code from it."""
 from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+import gmdp_envs  # noqa: F401 - importing it applies gmdp_envs' GL backend choice (gmdp_envs/_headless.py)
 
 
 class CreatesFile:

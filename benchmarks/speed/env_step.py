@@ -12,12 +12,8 @@ the fastest repeat of each (the least disturbed by other processes). Target: rat
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from collections.abc import Callable, Sequence
-
-# Nothing here renders: skip dm_control's OpenGL backend probing (and its GLFW warning headless).
-os.environ.setdefault("MUJOCO_GL", "disable")
 
 import gymnasium as gym
 import numpy as np

@@ -128,7 +128,7 @@ def test_aug_group_goes_to_the_augment_field() -> None:
 
 
 def test_help_and_list_via_console_script() -> None:
-    env = {**os.environ, "MUJOCO_GL": "egl"}
+    env = dict(os.environ)
     exe = [sys.executable, "-m", "benchmarks.cli"]
     for cmd in (["--help"], ["run", "--help"], ["status", "--help"], ["plot", "--help"], ["report", "--help"]):
         r = subprocess.run(exe + cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)

@@ -32,7 +32,7 @@ TINY = ["--preset", "smoke", "--steps", "600", "--eval-every", "300", "--eval-ep
 
 
 def _env() -> dict[str, str]:
-    return {**os.environ, "MUJOCO_GL": "egl", "PYTHONPATH": os.pathsep.join([str(HERE), str(ROOT)])}
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), str(ROOT)])}
 
 
 def bench(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
@@ -271,7 +271,6 @@ def test_nan_loss_in_log_fails_the_run(tmp_path: Path, monkeypatch: pytest.Monke
         log({"env_step": self.env_steps, "value_loss": float("nan")})
 
     monkeypatch.setattr(TDMPC, "learn", learn)
-    monkeypatch.setenv("MUJOCO_GL", "egl")
     (rs,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 100, 100, 1)
     res = runner.execute_run(rs, tmp_path)
     assert res["status"] == "failed" and "non-finite value_loss" in res["error"]

@@ -6,10 +6,6 @@ Side by side with ``dm_control.suite.load`` (and, for the 3D task, with its own 
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 import gymnasium as gym
 import numpy as np
 import pytest

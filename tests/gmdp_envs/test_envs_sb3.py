@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
-import os
 from pathlib import Path
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import numpy as np
