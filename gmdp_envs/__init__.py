@@ -1,4 +1,4 @@
-"""gmdp_envs: Gymnasium tasks with proven Euclidean symmetry (Geometric MDPs).
+"""gmdp_envs: Gymnasium tasks with a declared, numerically tested Euclidean symmetry (Geometric MDPs).
 
 Importing this package registers every task with Gymnasium::
 
@@ -19,8 +19,12 @@ For any agent: ``symmetry.group_matrices(name)`` (a :class:`GroupMatrices`: stac
 matrices and batched transforms, e.g. for replay augmentation) and :func:`policy_equivariance` (how far a
 policy is from equivariant).
 
+Each env class's docstring has Gymnasium's sections (spaces with their field and representation
+tables, rewards, starting state, episode end, arguments, version history).
+
 The env modules (and dm_control/MuJoCo) load only when an env is made; this package never
-imports torch or escnn.
+imports torch or escnn. Importing it chooses MuJoCo's GL backend (``MUJOCO_GL``) on a headless
+machine where none is set, because dm_control reads it once, on its own import (`gmdp_envs._headless`).
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ __all__ = [
 
 _MAX_EPISODE_STEPS = 1000
 
-# id -> (entry point, kwargs); the fixed ids of DESIGN.md 2.1.
+# id -> (entry point, kwargs) of every fixed id.
 _FIXED: dict[str, tuple[str, dict]] = {
     "GMDP/PointMass2D-v0": ("gmdp_envs.point_mass_2d:PointMass2DEnv", {}),
     "GMDP/Reacher-easy-v0": ("gmdp_envs.reacher:ReacherEnv", {"task": "easy"}),

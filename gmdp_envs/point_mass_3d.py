@@ -1,37 +1,17 @@
 """GMDP/PointMass3D-*: N point masses reaching a target in free 3D space (O(3)-symmetric).
 
 A new task written like a dm_control suite domain (MJCF model, `Physics`, `base.Task`, and a
-`control.Environment` constructor), following ``point_mass``:
+`control.Environment` constructor, :func:`balls`), following ``point_mass``:
 
 * model: N balls (radius 0.01, mass 0.3 kg), each on three slide joints x, y, z (damping 1, no
   limits), each joint driven by a motor of gear 0.1; gravity off, contacts off, no walls; a target
   sphere of radius ``target_size`` (0.03, or 0.02 for "small") at the origin;
-* initial state: each ball uniform in the ball of radius 0.3 around the origin (a rotation
-  invariant distribution), velocities zero;
 * action: per ball a 3D force command, clipped RADIALLY to norm <= 1 (u = a / max(1, |a|)), which
   keeps the task O(3)-symmetric; per-coordinate clipping would keep only the cube group;
-* reward, dm_control's point_mass reward averaged over balls:
+* reward: dm_control's point_mass reward averaged over balls, the control term written through the
+  rotation-invariant norm of each ball's force.
 
-      mean_i  tolerance(|x_i|, bounds=(0, size), margin=size) * ((1 - |u_i|^2 / 3) + 4) / 5
-
-  (for |u_i| <= 1, ``1 - |u_i|^2/3`` is exactly point_mass's per-coordinate quadratic control
-  term averaged over the 3 axes, written through the rotation-invariant norm).
-
-The exact group is O(3): rotations and reflections about the target act on every position,
-velocity and force as vectors.
-
-Observation (float32, 6 N entries; ball ``i`` occupies entries 6i : 6i + 6):
-
-| entries      | field         | kind   | meaning                                 |
-|--------------|---------------|--------|-----------------------------------------|
-| 6i : 6i + 3  | `ball{i}_pos` | vector | position of ball i (m), target at 0     |
-| 6i+3 : 6i+6  | `ball{i}_vel` | vector | velocity of ball i (m/s)                |
-
-Action (float32, Box(-1, 1), 3 N entries):
-
-| entries     | field           | kind   | meaning                                          |
-|-------------|-----------------|--------|--------------------------------------------------|
-| 3i : 3i + 3 | `ball{i}_force` | vector | force command of ball i (clipped to norm <= 1)   |
+:class:`PointMass3DEnv` documents the spaces, their representations, reward, starting state and arguments.
 """
 
 from __future__ import annotations
@@ -238,14 +218,73 @@ def make_symmetry(n_balls: int = 1) -> GeometricSymmetry:
 
 
 class PointMass3DEnv(DMControlTaskEnv):
-    """The 3D point-mass task as a flat-vector Gymnasium env with its O(3) symmetry.
+    r"""The 3D point-mass task as a flat-vector Gymnasium env with its O(3) symmetry.
 
-    Args:
-        n_balls: number of balls (1 to 64).
-        target_size: target radius in m (0.03 default, 0.02 for the "small" variant).
-        render_mode: ``None`` or ``"rgb_array"``.
-        width, height: rendered frame size (pixels).
-        camera_id: MuJoCo camera for rendering (default 0, an oblique "fixed" view).
+    ## Description
+    ``n_balls`` point masses (spheres of radius 0.01 m, 0.3 kg) move freely in 3D (three slide joints each,
+    damping 1, no limits; gravity and contacts off, no walls) and have to reach a target of radius
+    ``target_size`` at the origin. Rotations and reflections about the target act on every position,
+    velocity and force as vectors and leave dynamics, radial clipping and reward unchanged: the exact group
+    is O(3), and ``env.unwrapped.symmetry`` declares it with the field kinds below. A transformation ``g``
+    of R^3 acts on each field by the block in the ``rho(g)`` column (``rho_obs(g)`` and ``rho_act(g)`` are
+    block diagonal in field order). The task is also a dm_control `control.Environment`
+    (`gmdp_envs.point_mass_3d.balls`).
+
+    ## Action Space
+    The action space is a `Box(-1, 1, (3 n_balls,), float32)`; ball ``i`` occupies entries 3i : 3i+3. Each
+    ball's command ``a_i`` is clipped radially, ``u_i = a_i / max(1, |a_i|)``, and drives the motors of
+    gear 0.1 (per-coordinate clipping would keep only the cube group):
+
+    | Num         | Field           | Action                  | Min | Max | Unit              | Kind   | rho(g) |
+    |-------------|-----------------|-------------------------|-----|-----|-------------------|--------|--------|
+    | 3i : 3i+3   | `ball{i}_force` | force command of ball i | -1  | 1   | force (1 = 0.1 N) | vector | g      |
+
+    ## Observation Space
+    The observation space is a `Box(-inf, inf, (6 n_balls,), float32)`; ball ``i`` occupies entries
+    6i : 6i+6:
+
+    | Num         | Field         | Observation                       | Min  | Max | Unit           | Kind   | rho(g) |
+    |-------------|---------------|-----------------------------------|------|-----|----------------|--------|--------|
+    | 6i : 6i+3   | `ball{i}_pos` | position of ball i (target at 0)  | -Inf | Inf | position (m)   | vector | g      |
+    | 6i+3 : 6i+6 | `ball{i}_vel` | velocity of ball i                | -Inf | Inf | velocity (m/s) | vector | g      |
+
+    ## Rewards
+    dm_control's point_mass reward averaged over balls, in [0, 1] per step:
+
+        mean_i  tolerance(|x_i|, bounds=(0, target_size), margin=target_size) * ((1 - |u_i|^2 / 3) + 4) / 5
+
+    For ``|u_i| <= 1``, ``1 - |u_i|^2 / 3`` is exactly point_mass's per-coordinate quadratic control term
+    averaged over the 3 axes, written through the norm, so the reward is invariant under O(3).
+
+    ## Starting State
+    Each ball uniform in the ball of radius 0.3 m around the target (a rotation invariant distribution: an
+    isotropic direction and a radius 0.3 U^(1/3)), velocities 0, drawn from the env's ``np_random``.
+    ``reset(options={"state": obs})`` starts exactly at the state ``obs`` encodes.
+
+    ## Episode End
+    ### Termination
+    The task never terminates.
+
+    ### Truncation
+    After 1000 steps (20 s at a control timestep of 0.02 s, as in dm_control), by the `TimeLimit` that
+    `gymnasium.make` adds.
+
+    ## Arguments
+    ``GMDP/PointMass3D-{1,2,3,5}ball-v0`` and ``GMDP/PointMass3D-1ball-small-v0`` fix `n_balls` and
+    `target_size`; ``GMDP/PointMass3D-v0`` takes them from `gymnasium.make`, e.g.
+    ``gym.make("GMDP/PointMass3D-v0", n_balls=4, target_size=0.03)``:
+
+    | Parameter     | Type          | Default | Description                                                   |
+    |---------------|---------------|---------|---------------------------------------------------------------|
+    | `n_balls`     | **int**       | `1`     | number of balls, 1 to 64                                      |
+    | `target_size` | **float**     | `0.03`  | target radius in m, in (0, 0.3] (the "small" ids: 0.02)       |
+    | `render_mode` | **str, None** | `None`  | `None` or `"rgb_array"`                                       |
+    | `width`       | **int**       | `320`   | rendered frame width (pixels)                                 |
+    | `height`      | **int**       | `240`   | rendered frame height (pixels)                                |
+    | `camera_id`   | **int, str**  | `0`     | MuJoCo camera for rendering (0: an oblique "fixed" view)      |
+
+    ## Version History
+    * v0: initial version.
     """
 
     def __init__(

@@ -1,34 +1,9 @@
 """GMDP/Reacher-{easy,hard}-v0: dm_control's ``reacher`` tasks with their O(2) symmetry exposed.
 
-Model, task and reward are dm_control's own (`dm_control.suite.reacher`): a two-link planar arm
-(links 0.12 m, unlimited shoulder, wrist limited to +-160 deg, joint damping 0.01, motors of gear
-0.05 clamped to [-1, 1]) and a target placed at angle U(0, 2pi), radius U(0.05, 0.20). The reward
-is 1 while the finger (radius 0.01) overlaps the target (radius 0.05 in ``easy``, 0.015 in
-``hard``), else 0. Contacts are off and nothing but the decorative arena depends on direction, so
-rotations about the shoulder and reflections (which negate joint angles and torques) are exact:
-the exact group is O(2).
-
-Observation (float32, 8 entries), an encoding of dm_control's ``position``/``to_target``/
-``velocity`` in which every field has a definite kind:
-
-| entries | field          | kind         | meaning                                         |
-|---------|----------------|--------------|-------------------------------------------------|
-| 0:2     | `shoulder`     | vector       | (cos, sin) of the shoulder angle: arm direction  |
-| 2       | `wrist_cos`    | scalar       | cos of the wrist angle (relative to the arm)     |
-| 3       | `wrist_sin`    | pseudoscalar | sin of the wrist angle                           |
-| 4:6     | `to_target`    | vector       | target minus finger position, (x, y) in m        |
-| 6       | `shoulder_vel` | pseudoscalar | shoulder angular velocity (rad/s)                |
-| 7       | `wrist_vel`    | pseudoscalar | wrist angular velocity (rad/s)                   |
-
-Action (float32, Box(-1, 1), 2 entries):
-
-| entries | field            | kind         | meaning                   |
-|---------|------------------|--------------|---------------------------|
-| 0       | `shoulder_torque`| pseudoscalar | shoulder motor command    |
-| 1       | `wrist_torque`   | pseudoscalar | wrist motor command       |
-
-``reset(options={"state": obs})`` recovers the joint angles with atan2 and places the target at
-finger position + ``to_target``.
+Model, task and reward are dm_control's own (`dm_control.suite.reacher`); the observation encodes
+dm_control's ``position``/``to_target``/``velocity`` so that every field has a definite kind
+(:func:`encode_observation`). :class:`ReacherEnv` documents the spaces, their representations, reward,
+starting state and arguments.
 """
 
 from __future__ import annotations
@@ -74,13 +49,75 @@ def encode_observation(dm_obs: dict[str, np.ndarray]) -> np.ndarray:
 
 
 class ReacherEnv(DMControlTaskEnv):
-    """dm_control ``reacher`` (``easy`` or ``hard``) as a flat-vector Gymnasium env.
+    r"""dm_control ``reacher`` (``easy`` or ``hard``) as a flat-vector Gymnasium env with its symmetry.
 
-    Args:
-        task: ``"easy"`` (target radius 0.05) or ``"hard"`` (0.015).
-        render_mode: ``None`` or ``"rgb_array"``.
-        width, height: rendered frame size (pixels).
-        camera_id: MuJoCo camera for rendering (default 0, dm_control's top-down "fixed").
+    ## Description
+    A two-link planar arm (links 0.12 m, an unlimited shoulder, a wrist limited to +-160 deg, joint damping
+    0.01) has to touch a target with its fingertip (a sphere of radius 0.01 m). Model, task and reward are
+    dm_control's own (`dm_control.suite.reacher`; ``easy``: target radius 0.05 m, ``hard``: 0.015 m).
+    Contacts are off and nothing but the decorative arena depends on direction, so rotations about the
+    shoulder and reflections (which negate joint angles and torques) are exact: the exact group is O(2),
+    and ``env.unwrapped.symmetry`` declares it with the field kinds below. A transformation ``g`` of the
+    plane acts on each field by the block in the ``rho(g)`` column (``rho_obs(g)`` and ``rho_act(g)`` are
+    block diagonal in field order).
+
+    ## Action Space
+    The action space is a `Box(-1, 1, (2,), float32)`, dm_control's motor commands (gear 0.05, clamped to
+    [-1, 1]):
+
+    | Num | Field             | Action                 | Min | Max | Unit                 | Kind         | rho(g) |
+    |-----|-------------------|------------------------|-----|-----|----------------------|--------------|--------|
+    | 0   | `shoulder_torque` | shoulder motor command | -1  | 1   | torque (1 = 0.05 Nm) | pseudoscalar | det(g) |
+    | 1   | `wrist_torque`    | wrist motor command    | -1  | 1   | torque (1 = 0.05 Nm) | pseudoscalar | det(g) |
+
+    ## Observation Space
+    The observation space is a `Box(-inf, inf, (8,), float32)`, dm_control's observation with each joint
+    angle as its (cos, sin):
+
+    | Num | Field          | Observation                             | Min  | Max | Unit                     | Kind         | rho(g) |
+    |-----|----------------|-----------------------------------------|------|-----|--------------------------|--------------|--------|
+    | 0:2 | `shoulder`     | (cos, sin) of the shoulder angle        | -Inf | Inf | unitless                 | vector       | g      |
+    | 2   | `wrist_cos`    | cos of the wrist angle                  | -Inf | Inf | unitless                 | scalar       | 1      |
+    | 3   | `wrist_sin`    | sin of the wrist angle                  | -Inf | Inf | unitless                 | pseudoscalar | det(g) |
+    | 4:6 | `to_target`    | target minus fingertip position, (x, y) | -Inf | Inf | position (m)             | vector       | g      |
+    | 6   | `shoulder_vel` | shoulder angular velocity               | -Inf | Inf | angular velocity (rad/s) | pseudoscalar | det(g) |
+    | 7   | `wrist_vel`    | wrist angular velocity                  | -Inf | Inf | angular velocity (rad/s) | pseudoscalar | det(g) |
+
+    ## Rewards
+    dm_control's sparse reward: 1 while the fingertip overlaps the target (the distance between their
+    centres is at most the sum of their radii), else 0. It depends on a distance only, so it is invariant
+    under O(2).
+
+    ## Starting State
+    dm_control's: shoulder angle uniform in [-pi, pi], wrist angle uniform in [-160, 160] deg, velocities
+    0; the target at an angle uniform in [0, 2 pi) and a radius uniform in [0.05, 0.20] m from the shoulder;
+    drawn from the env's ``np_random``. ``reset(options={"state": obs})`` starts exactly at the state
+    ``obs`` encodes: the joint angles come back through atan2 and the target is placed at fingertip +
+    ``to_target``.
+
+    ## Episode End
+    ### Termination
+    The task never terminates.
+
+    ### Truncation
+    After 1000 steps (dm_control's 20 s at a control timestep of 0.02 s), by the `TimeLimit` that
+    `gymnasium.make` adds.
+
+    ## Arguments
+    ``GMDP/Reacher-easy-v0`` and ``GMDP/Reacher-hard-v0`` fix `task`; the others are passed to
+    `gymnasium.make`, e.g. ``gym.make("GMDP/Reacher-hard-v0", render_mode="rgb_array")``:
+
+    | Parameter     | Type          | Default  | Description                                                    |
+    |---------------|---------------|----------|----------------------------------------------------------------|
+    | `task`        | **str**       | `"easy"` | `"easy"` (target radius 0.05 m) or `"hard"` (0.015 m)          |
+    | `render_mode` | **str, None** | `None`   | `None` or `"rgb_array"`                                        |
+    | `width`       | **int**       | `320`    | rendered frame width (pixels)                                  |
+    | `height`      | **int**       | `240`    | rendered frame height (pixels)                                 |
+    | `camera_id`   | **int, str**  | `0`      | MuJoCo camera for rendering (0: dm_control's top-down "fixed") |
+
+    ## Version History
+    * v0: initial version; rewards are dm_control's ``reacher`` and observations its ``position``,
+      ``to_target`` and ``velocity`` encoded as above (tested side by side with `dm_control.suite.load`).
     """
 
     def __init__(

@@ -1,6 +1,6 @@
 """Equivariant TD-MPC components built from an environment's :class:`~gmdp_envs.symmetry.GeometricSymmetry`.
 
-Layout (DESIGN.md 3): the latent is ``latent_fields`` regular-representation fields of the chosen finite
+Layout: the latent is ``latent_fields`` regular-representation fields of the chosen finite
 group G (size ``latent_fields * |G|``); the encoder (obs -> z) and latent dynamics ((z, a) -> z') are
 G-equivariant, reward and twin Q ((z, a) -> (B, 1)) are G-invariant, and the policy prior (z -> pre-squash
 mean) is G-equivariant into the action representation. All modules take and return plain tensors:

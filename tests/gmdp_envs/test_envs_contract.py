@@ -1,4 +1,4 @@
-"""The environment contract of DESIGN.md 2.3: spaces, state resets, seeding, bad input, registration."""
+"""The environment contract: spaces, state resets, seeding, bad input, registration."""
 
 from __future__ import annotations
 
