@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from gmdp_envs.groups import GROUPS_3D, parse_planar_name
+from gmdp_envs.groups import GROUPS_3D, finite_group, parse_planar_name
 
 __all__ = ["field_types", "escnn_standard_matrix"]
 
@@ -47,11 +47,12 @@ def field_types(dim: int, name: str, obs_kinds: Sequence[str], act_kinds: Sequen
 
     ``G`` is the escnn singleton of the group: ``C{N}`` -> ``cyclic_group(N)``, ``D{N}`` ->
     ``dihedral_group(N)`` (flip ``y -> -y``), ``O`` -> ``octa_group()``, ``Oh`` -> ``full_octa_group()``,
-    ``I`` -> ``ico_group()``, ``Ih`` -> ``full_ico_group()``; escnn has no ``T`` (ValueError, said before
-    escnn is needed). ``name`` must be a valid finite group of ``dim`` (``GeometricSymmetry.to_escnn``
-    checks it). Imports escnn (ImportError naming the ``gmdp[escnn]`` extra if missing); the first build of
-    a group may take seconds (escnn caches its bases on disk).
+    ``I`` -> ``ico_group()``, ``Ih`` -> ``full_ico_group()``. An unknown ``name``, and ``T``, which escnn
+    lacks, are a ValueError whether or not escnn is installed. Imports escnn (ImportError naming the
+    ``gmdp[escnn]`` extra if missing); the first build of a group may take seconds (escnn caches its bases
+    on disk).
     """
+    finite_group(name, dim)  # validate dim and name
     _subgroup_id(dim, name)  # refuse T, which escnn lacks, whether or not escnn is installed
     _require_escnn("GeometricSymmetry.to_escnn")
     from escnn import nn  # noqa: PLC0415 - lazy on purpose, see module docstring

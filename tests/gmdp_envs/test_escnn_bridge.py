@@ -91,6 +91,8 @@ def test_errors(eg) -> None:
         sym3.to_escnn("D4")
     with pytest.raises(ValueError, match=r"unknown escnn group 'SO\(2\)'"):
         escnn_standard_matrix(eg.so2_group(1), eg.so2_group(1).identity)
+    with pytest.raises(ValueError, match="unknown 3D group 'D4'"):
+        escnn_bridge.field_types(3, "D4", ["vector"], ["vector"])
     with pytest.raises(ValueError, match=r"unknown field kind\(s\) \['spinor'\]; allowed: \['scalar', "):
         escnn_bridge.field_types(2, "C4", ["vector", "spinor"], ["scalar"])
 
