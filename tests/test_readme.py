@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import os
 import re
 import shlex
 import subprocess
@@ -141,8 +140,7 @@ def check_command(words: list[str]) -> None:
 
 
 @pytest.mark.parametrize("index", range(len(blocks("bash"))))
-def test_bash_block_commands_are_accepted(index: int, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))
+def test_bash_block_commands_are_accepted(index: int) -> None:
     cmds = commands(blocks("bash")[index])
     assert cmds
     for words in cmds:

@@ -142,7 +142,7 @@ def test_eval_every_is_rounded_to_the_action_repeat_with_a_note(caplog: pytest.L
 
 
 def test_help_and_list_via_console_script() -> None:
-    env = {**os.environ, "MUJOCO_GL": "egl"}
+    env = dict(os.environ)
     exe = [sys.executable, "-m", "benchmarks.cli"]
     for cmd in (["--help"], ["run", "--help"], ["status", "--help"], ["plot", "--help"], ["report", "--help"]):
         r = subprocess.run(exe + cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)

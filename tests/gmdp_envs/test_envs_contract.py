@@ -1,12 +1,9 @@
-"""The environment contract of DESIGN.md 2.3: spaces, state resets, seeding, bad input, registration."""
+"""The environment contract: spaces, state resets, seeding, bad input, registration."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import numpy as np
