@@ -4,7 +4,7 @@ VENV      ?= .venv
 VPY       := $(VENV)/bin/python
 STAMP     := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
-APT_PKGS  := gfortran libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+APT_PKGS  := gfortran g++ libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
@@ -12,7 +12,8 @@ export PYOPENGL_PLATFORM ?= egl
 
 setup: $(STAMP)
 
-# escnn's py3nj needs a Fortran compiler; headless rendering needs EGL (Mesa).
+# escnn's py3nj needs a Fortran compiler; compile=True (torch.compile on CPU) a C++ compiler; headless
+# rendering needs EGL (Mesa).
 sysdeps:
 	@missing=$$(for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \

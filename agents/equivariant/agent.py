@@ -284,6 +284,13 @@ class EqTDMPC(TDMPC):
                              "the gmdp version that saved it")
         super()._load_state(ckpt)
 
+    def _compile_unsupported(self) -> str | None:
+        """escnn's modules do not trace without graph breaks (its basis expansions hash tensors)."""
+        c = self.config
+        if c.backend == "escnn" and any(getattr(c, f) for f in set(_FLAG.values())):
+            return "the escnn backend's modules do not compile without graph breaks (use backend='fourier')"
+        return None
+
     def _act_transforms(self) -> torch.Tensor | None:
         """rho_A of every group element (identity first) when ``g_augment``; else None."""
         if not self.config.g_augment:

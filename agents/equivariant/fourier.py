@@ -134,6 +134,7 @@ class _Segment:
             offset += n
         self.to_iso = np.asarray(cob_inv, dtype=np.float64)[order, :]
         self.from_iso = np.asarray(cob, dtype=np.float64)[:, order]
+        self.field_size = self.to_iso.shape[1]  # an int, so that forward passes read no numpy array (compile)
         self.start = int(start)
         self.size = pos * mult
         self.stop = self.start + self.size
@@ -145,7 +146,7 @@ class _Segment:
     def to_layout(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, size)`` escnn-basis slice -> the layer input layout (see class doc)."""
         if self.regular:
-            order = self.to_iso.shape[1]
+            order = self.field_size
             # escnn orders regular fields field-major, (B, c, |G|). Swapping only the two outer axes
             # copies contiguous runs of |G| (about twice as fast as a full transpose to (|G|, c, B));
             # the transposed view is then read directly by the first GEMM.
@@ -206,7 +207,13 @@ def _segments(group, spec) -> list[_Segment]:
 
 
 def _is_plain(*tensors) -> bool:
-    """Whether no tensor is wrapped by a torch.func transform (vmap, grad): then out= kernels may be used."""
+    """Whether the hand-written kernels may run: eager mode, no tensor wrapped by a torch.func transform.
+
+    Under ``torch.compile`` the composite ops are traced instead, so that the compiler sees (and can fuse)
+    every pass; the custom Functions' ``out=`` buffers would hide them from it.
+    """
+    if torch.compiler.is_compiling():
+        return False
     wrapped = torch._C._functorch.is_functorch_wrapped_tensor
     return not any(t is not None and wrapped(t) for t in tensors)
 
@@ -553,8 +560,10 @@ class FourierLinear(nn.Module):
         acc: dict[tuple[int, IrrepId], torch.Tensor] = {}
         for (o, r, i, n_out, n_in), w in zip(self._blocks, weights):
             w = w.reshape(n_out, n_in)
-            xb = blocks[i][r]
-            y = torch.matmul(w, xb)
+            xb, d = blocks[i][r], self._dims[r]
+            # Batch-innermost GEMMs, as the Function does: torch.compile lowers matmul(matrix, stack) to a
+            # GEMM over transposed copies of the activations instead.
+            y = torch.mm(w, xb[0]).unsqueeze(0) if d == 1 else torch.bmm(w.expand(d, n_out, n_in), xb)
             if r == self._trivial and (o, r) not in acc:
                 y = y + biases[o].reshape(1, -1, 1)
             acc[(o, r)] = y if (o, r) not in acc else acc[(o, r)] + y
@@ -674,6 +683,10 @@ class FourierMLP(nn.Module):
         out = torch.addcmul(shift, h2.reshape(self.order, c, batch), scale)
         return torch.tanh(out).reshape(self.order, c * batch)
 
+    # Under torch.compile every call is one nested region: its graph is compiled once per input shape and
+    # reused at every step of a rollout and by the twin Q heads (compiling is then several times cheaper).
+    # In eager mode the decorator only calls forward.
+    @torch.compiler.nested_compile_region
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map ``(B, in_repr.size)`` to ``(B, out_repr.size)`` (plain tensors, escnn's bases)."""
         if x.dim() != 2 or x.shape[1] != self.in_size:

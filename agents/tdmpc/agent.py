@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import time
 import weakref
 from collections.abc import Callable
@@ -34,11 +35,13 @@ from agents.config import config_from_dict
 from agents.groups import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
+from agents.tdmpc.compiled import CompiledFn
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, TOLD, build_components
-from agents.tdmpc.planner import PlanNoise, linear_schedule, num_pi_trajs, plan
+from agents.tdmpc.planner import PlanNoise, estimate_value, linear_schedule, num_pi_trajs, plan
 
 CHECKPOINT_FORMAT = 1
+log = logging.getLogger(__name__)
 
 
 def check_spaces(env: gym.Env) -> tuple[int, int]:
@@ -133,6 +136,13 @@ class TDMPC:
         self._needs_restore = False
         self._last_metrics: dict[str, float] = {}
 
+        # The hot paths: the eager functions, or (compile=True) the same functions under torch.compile.
+        self._value_fn: Callable[..., Tensor] = estimate_value
+        self._targets_fn, self._losses_fn, self._pi_loss_fn = self._targets, self._told_losses, self._pi_loss
+        self.compiled: dict[str, CompiledFn] = {}
+        if config.compile:
+            self._compile()
+
     def _augmentation(self) -> Any:
         """The group matrices replay sequences are augmented with (``config.augment``), or None.
 
@@ -159,6 +169,40 @@ class TDMPC:
         """Matrices (K, A, A) with which every planning candidate is also evaluated; None: no augmentation."""
         return None
 
+    def _compile_unsupported(self) -> str | None:
+        """Why this agent's networks cannot be compiled (it then runs eager), or None."""
+        return None
+
+    # ----------------------------------------------------------------- torch.compile (config.compile)
+    def _compile(self) -> None:
+        """Route the hot paths through torch.compile (see agents/tdmpc/compiled.py), or log why not."""
+        reason = self._compile_unsupported()
+        if reason:
+            log.warning("compile=True: %s; running eager", reason)
+            return
+        c = self.config
+        self.compiled = {
+            # one graph per planning horizon (any of 1..horizon; a run uses horizon_schedule_init..horizon)
+            "value": CompiledFn(estimate_value.__wrapped__, "value", max_graphs=c.horizon),
+            "targets": CompiledFn(self._targets, "targets", max_graphs=1),
+            "losses": CompiledFn(self._told_losses, "losses", max_graphs=1),
+            "pi_loss": CompiledFn(self._pi_loss, "pi_loss", max_graphs=1),
+        }
+        self._value_fn = self.compiled["value"]
+        self._targets_fn, self._losses_fn = self.compiled["targets"], self.compiled["losses"]
+        self._pi_loss_fn = self.compiled["pi_loss"]
+
+    def compile_stats(self) -> dict[str, dict[str, float]]:
+        """Graphs compiled so far and the wall time of the calls that compiled them, per hot path and in total.
+
+        ``{"value": {"graphs": 5, "seconds": 181.2}, ..., "total": {...}}``; empty when not compiled.
+        """
+        if not self.compiled:
+            return {}
+        out = {k: {"graphs": len(f.graphs), "seconds": f.seconds} for k, f in self.compiled.items()}
+        out["total"] = {"graphs": sum(v["graphs"] for v in out.values()), "seconds": sum(v["seconds"] for v in out.values())}
+        return out
+
     # ----------------------------------------------------------------- schedules and planning
     def horizon_now(self) -> int:
         """Planning horizon at the current agent step (TD-MPC's horizon schedule)."""
@@ -174,19 +218,22 @@ class TDMPC:
     def _obs_tensor(self, obs: Any) -> torch.Tensor:
         return torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
 
-    def _draw_noise(self, gen: torch.Generator) -> PlanNoise:
-        """The noise of one plan at the current horizon, drawn from ``gen``."""
+    def _draw_noise(self, gen: torch.Generator, horizon: int | None = None) -> PlanNoise:
+        """The noise of one plan at ``horizon`` (default: the schedule's current one), drawn from ``gen``."""
         c = self.config
-        return PlanNoise.draw(c.iterations, self.horizon_now(), c.num_samples,
+        return PlanNoise.draw(c.iterations, horizon or self.horizon_now(), c.num_samples,
                               num_pi_trajs(c.mixture_coef, c.num_samples), self.act_dim, gen)
 
     def _plan(self, obs: Any, eval_mode: bool, prev_mean: torch.Tensor | None,
-              gen: torch.Generator | PlanNoise) -> tuple[torch.Tensor, torch.Tensor]:
-        """One call of the planner with noise drawn from ``gen`` (or given): (action on CPU, new mean)."""
+              gen: torch.Generator | PlanNoise, horizon: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One call of the planner with noise drawn from ``gen`` (or given): (action on CPU, new mean).
+
+        ``horizon``: plan this far instead of the schedule's current horizon (benchmarks compile every one).
+        """
         c = self.config
-        H, P = self.horizon_now(), num_pi_trajs(c.mixture_coef, c.num_samples)
+        H, P = horizon or self.horizon_now(), num_pi_trajs(c.mixture_coef, c.num_samples)
         transforms = self._act_transforms()
-        noise = self._draw_noise(gen) if isinstance(gen, torch.Generator) else gen
+        noise = self._draw_noise(gen, H) if isinstance(gen, torch.Generator) else gen
         if self.device.type != "cpu":
             noise = PlanNoise(*(t.to(self.device) for t in dataclasses.astuple(noise)))
         result = plan(
@@ -194,7 +241,7 @@ class TDMPC:
             iterations=c.iterations, num_samples=c.num_samples, num_elites=c.num_elites, num_pi=P,
             temperature=c.temperature, momentum=c.momentum, min_std=c.min_std, max_std=c.max_std,
             discount=c.discount, noise_clip=c.noise_clip, prev_mean=prev_mean, eval_mode=eval_mode,
-            act_transforms=transforms,
+            act_transforms=transforms, value_fn=self._value_fn,
         )
         return result.action.cpu(), result.mean
 
@@ -254,15 +301,50 @@ class TDMPC:
         td_noise = torch.randn(H, B, A, generator=self._gen).to(dev)
         pi_noise = torch.randn(H + 1, B, A, generator=self._gen).to(dev)
 
-        # Targets: the target encoder's latents (consistency) and the TD targets, for all t at once.
+        next_z, td_target = self._targets_fn(next_obs, r, terminated, td_noise)
+        self.optim.zero_grad(set_to_none=True)
+        self.model.train()
+        losses = self._losses_fn(obs, a, r, next_z, td_target, weights)
+        (losses["weighted_loss"] / H).backward()  # TD-MPC scales the gradient by 1/H (a hook on the loss)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip_norm)
+        self.optim.step()
+        self.buffer.update_priorities(batch["idxs"], losses["priority_loss"].clamp(max=1e4).detach())
+
+        pi_loss = self._update_pi(torch.stack([z.detach() for z in losses["zs"]]), pi_noise)
+        self.n_updates += 1
+        if self.n_updates % c.update_freq == 0:
+            self._ema_update()
+        self.model.eval()
+        return {
+            "consistency_loss": losses["consistency_loss"].detach().mean().item(),
+            "reward_loss": losses["reward_loss"].detach().mean().item(),
+            "value_loss": losses["value_loss"].detach().mean().item(),
+            "pi_loss": pi_loss,
+            "total_loss": losses["total_loss"].detach().mean().item(),
+            "weighted_loss": losses["weighted_loss"].detach().item(),
+            "grad_norm": float(grad_norm),
+        }
+
+    def _targets(self, next_obs: Tensor, reward: Tensor, terminated: Tensor, td_noise: Tensor) -> tuple[Tensor, Tensor]:
+        """The target encoder's latents (consistency) and the TD targets, for all t at once: (H, B, latent), (H, B, 1)."""
+        H, B, A = td_noise.shape
         with torch.no_grad():
             flat_next_obs = next_obs.reshape(H * B, -1)
             next_z = self.model_target.h(flat_next_obs).reshape(H, B, -1)
-            td_target = self._td_target(flat_next_obs, r.reshape(H * B, 1), terminated.reshape(H * B, 1),
+            td_target = self._td_target(flat_next_obs, reward.reshape(H * B, 1), terminated.reshape(H * B, 1),
                                         td_noise.reshape(H * B, A)).reshape(H, B, 1)
+        return next_z, td_target
 
-        self.optim.zero_grad(set_to_none=True)
-        self.model.train()
+    def _told_losses(self, obs: Tensor, a: Tensor, r: Tensor, next_z: Tensor, td_target: Tensor,
+                     weights: Tensor) -> dict[str, Any]:
+        """TOLD's losses over the latent rollout from ``obs`` (B, obs_dim) under actions ``a`` (H, B, A).
+
+        Per sample (B, 1): ``consistency_loss``, ``reward_loss``, ``value_loss``, ``priority_loss`` (the
+        new PER priorities) and ``total_loss``; ``weighted_loss`` (a scalar, importance-weighted); ``zs``,
+        the latents z_0 .. z_H of the rollout.
+        """
+        c = self.config
+        H, B, A = a.shape
         z = self.model.h(obs)
         zs = [z]  # z_0 .. z_H of the latent rollout
         for t in range(H):
@@ -272,7 +354,7 @@ class TDMPC:
         reward_pred = self.model.components["reward"](z_pred, flat_a).reshape(H, B, 1)
         Q1, Q2 = (q.reshape(H, B, 1) for q in self.model.Q(z_pred, flat_a))
 
-        rho = (c.rho ** torch.arange(H, dtype=torch.float32, device=dev)).reshape(H, 1, 1)
+        rho = (c.rho ** torch.arange(H, dtype=torch.float32, device=obs.device)).reshape(H, 1, 1)
         consistency_loss = (rho * F.mse_loss(torch.stack(zs[1:]), next_z, reduction="none").mean(2, keepdim=True)).sum(0)
         reward_loss = (rho * F.mse_loss(reward_pred, r, reduction="none")).sum(0)  # (B, 1)
         value_loss = (rho * (F.mse_loss(Q1, td_target, reduction="none")
@@ -283,25 +365,8 @@ class TDMPC:
                       + c.reward_coef * reward_loss.clamp(max=1e4)
                       + c.value_coef * value_loss.clamp(max=1e4))
         weighted_loss = (total_loss.squeeze(1) * weights).mean()
-        (weighted_loss / H).backward()  # TD-MPC scales the gradient by 1/H (a hook on the loss)
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), c.grad_clip_norm)
-        self.optim.step()
-        self.buffer.update_priorities(batch["idxs"], priority_loss.clamp(max=1e4).detach())
-
-        pi_loss = self._update_pi(torch.stack([z.detach() for z in zs]), pi_noise)
-        self.n_updates += 1
-        if self.n_updates % c.update_freq == 0:
-            self._ema_update()
-        self.model.eval()
-        return {
-            "consistency_loss": consistency_loss.detach().mean().item(),
-            "reward_loss": reward_loss.detach().mean().item(),
-            "value_loss": value_loss.detach().mean().item(),
-            "pi_loss": pi_loss,
-            "total_loss": total_loss.detach().mean().item(),
-            "weighted_loss": weighted_loss.detach().item(),
-            "grad_norm": float(grad_norm),
-        }
+        return {"consistency_loss": consistency_loss, "reward_loss": reward_loss, "value_loss": value_loss,
+                "priority_loss": priority_loss, "total_loss": total_loss, "weighted_loss": weighted_loss, "zs": zs}
 
     def _update_pi(self, zs: torch.Tensor, noise: torch.Tensor) -> float:
         """Policy update: maximize sum_t rho^t min Q(z_t, pi(z_t)) over the (detached) rollout, Q grads off.
@@ -309,19 +374,24 @@ class TDMPC:
         ``zs``: (H+1, B, latent) latents; ``noise``: (H+1, B, A) standard normal for the policy's sample.
         """
         c = self.config
-        T, B = zs.shape[0], zs.shape[1]
         self.pi_optim.zero_grad(set_to_none=True)
         self.model.track_q_grad(False)
-        flat_z = zs.reshape(T * B, -1)
-        a = self.model.pi(flat_z, c.min_std, noise.reshape(T * B, -1), c.noise_clip)
-        Q = torch.min(*self.model.Q(flat_z, a)).reshape(T, B)
-        rho = c.rho ** torch.arange(T, dtype=Q.dtype, device=Q.device)
-        pi_loss = -(Q.mean(1) * rho).sum()
+        pi_loss = self._pi_loss_fn(zs, noise)
         pi_loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.components["pi"].parameters(), c.grad_clip_norm)
         self.pi_optim.step()
         self.model.track_q_grad(True)
         return pi_loss.detach().item()
+
+    def _pi_loss(self, zs: Tensor, noise: Tensor) -> Tensor:
+        """-sum_t rho^t mean_b min Q(z_t, pi(z_t)) (call with the Q heads' gradients off)."""
+        c = self.config
+        T, B = zs.shape[0], zs.shape[1]
+        flat_z = zs.reshape(T * B, -1)
+        a = self.model.pi(flat_z, c.min_std, noise.reshape(T * B, -1), c.noise_clip)
+        Q = torch.min(*self.model.Q(flat_z, a)).reshape(T, B)
+        rho = c.rho ** torch.arange(T, dtype=Q.dtype, device=Q.device)
+        return -(Q.mean(1) * rho).sum()
 
     @torch.no_grad()
     def _ema_update(self) -> None:

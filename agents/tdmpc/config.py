@@ -15,7 +15,16 @@ from agents.config import RunConfig
 
 @dataclass
 class TDMPCConfig(RunConfig):
-    """Every field can be overridden by name (``agents.make("tdmpc", env, batch_size=256)``)."""
+    """Every field can be overridden by name (``agents.make("tdmpc", env, batch_size=256)``).
+
+    ``compile``: run the planner's value estimate and the update's losses through ``torch.compile``
+    (inductor; on CPU it needs a C++ compiler, which ``make setup`` installs). Results equal eager ones to
+    float32 rounding and the random streams are the same. Turn it on for long runs: compiling costs tens of
+    seconds to a few minutes per graph, once per process (``horizon - horizon_schedule_init + 1`` value
+    graphs, three update graphs), in exchange for a cheaper agent step afterwards (the README's agent-step
+    table has both); leave it off for short runs, tests and debugging. With the escnn backend eq-tdmpc stays
+    eager (escnn's modules do not trace without graph breaks) and says so in the log.
+    """
 
     # environment interaction
     action_repeat: int = 4
@@ -58,6 +67,8 @@ class TDMPCConfig(RunConfig):
     latent_dim: int = 50
     # logging: also log every `log_every` agent steps (0: only at episode ends)
     log_every: int = 0
+    # speed
+    compile: bool = False  # torch.compile the value estimate and the update's losses (see the class doc)
 
     def validate(self) -> None:
         """Raise ValueError for values the algorithm cannot run with."""
@@ -83,6 +94,12 @@ class TDMPCConfig(RunConfig):
             raise ValueError(f"augment must be a group name, 'auto' or '' (off), got {self.augment!r}")
         if not 0.0 < self.min_std <= self.max_std:
             raise ValueError(f"need 0 < min_std <= max_std, got {self.min_std}, {self.max_std}")
+        if self.compile:
+            from agents.tdmpc.compiled import compile_support
+
+            reason = compile_support()
+            if reason:
+                raise ValueError(reason)
 
 
 #: Presets as overrides of the published defaults.

@@ -8,6 +8,7 @@ when the model is equivariant and the action geometry commutes with rho_A (``Fie
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -85,7 +86,11 @@ class PlanResult:
 @torch.no_grad()
 def estimate_value(model: TOLD, z: Tensor, actions: Tensor, discount: float, min_std: float,
                    pi_noise: Tensor, noise_clip: float) -> Tensor:
-    """G = sum_t gamma^t R(z_t, a_t) + gamma^H min(Q1, Q2)(z_H, pi(z_H)) for each candidate: (M, 1)."""
+    """G = sum_t gamma^t R(z_t, a_t) + gamma^H min(Q1, Q2)(z_H, pi(z_H)) for each candidate: (M, 1).
+
+    The loop over the horizon is plain Python on a shape, so ``torch.compile`` unrolls it into one graph
+    per horizon (``estimate_value.__wrapped__`` is the function without the no_grad wrapper to compile).
+    """
     G, gamma_t = 0.0, 1.0
     for t in range(actions.shape[0]):
         z, r = model.next(z, actions[t])
@@ -117,6 +122,7 @@ def plan(
     prev_mean: Tensor | None = None,
     eval_mode: bool = False,
     act_transforms: Tensor | None = None,
+    value_fn: Callable[..., Tensor] = estimate_value,
 ) -> PlanResult:
     """Plan one action from observation ``obs`` (obs_dim,) with TD-MPC's MPPI-weighted CEM.
 
@@ -125,7 +131,8 @@ def plan(
     ``act_transforms`` (K, A, A), optional: every candidate sequence is also evaluated transformed by each
     matrix (candidate k*(N+P) + j is a_j mapped by matrix k); the first should be the identity.
     All action operations (clamp, squash, noise clip, std reduction) go through ``model.geometry``.
-    Elite selection and the MPPI weights depend on the estimated returns only.
+    Elite selection and the MPPI weights depend on the estimated returns only. ``value_fn`` computes them,
+    with :func:`estimate_value`'s signature (the agent passes a compiled one with ``compile=True``).
     """
     geometry: ActionGeometry = model.geometry
     A = geometry.act_dim
@@ -156,7 +163,7 @@ def plan(
         if act_transforms is not None:
             a = torch.einsum("kab,hnb->hkna", act_transforms, a).reshape(horizon, -1, A)
             value_noise = torch.einsum("kab,nb->kna", act_transforms, value_noise).reshape(-1, A)
-        value = estimate_value(model, z, a, discount, min_std, value_noise, noise_clip).nan_to_num_(0.0)
+        value = value_fn(model, z, a, discount, min_std, value_noise, noise_clip).nan_to_num_(0.0)
         elite_idxs = torch.topk(value.squeeze(1), num_elites, dim=0).indices
         elite_value, elite_actions = value[elite_idxs], a[:, elite_idxs]  # (E, 1), (H, E, A)
 

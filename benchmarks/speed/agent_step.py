@@ -2,6 +2,7 @@
 
     python -m benchmarks.speed.agent_step --env GMDP/PointMass2D-v0 --presets cpu,paper --groups D4,D8
     python -m benchmarks.speed.agent_step --env GMDP/PointMass3D-1ball-v0 --groups O,I --backends escnn,fourier
+    python -m benchmarks.speed.agent_step --env GMDP/PointMass3D-1ball-v0 --groups O --backends fourier --compile
 
 Everything runs in one process so that the ratios compare like with like. Each agent first collects
 random transitions (enough for a batch), then the planner runs at its full horizon (the horizon schedule
@@ -11,11 +12,21 @@ ratio to tdmpc is the median of the per-round ratios (each variant's step over t
 round), printed with their range over the rounds: how far the load of a shared machine moves it.
 A variant that cannot be built (e.g. eq-tdmpc not installed yet, or a backend missing) is reported as
 unavailable with the reason, and the other rows still run.
+
+``--compile`` adds a ``compile=True`` twin of every variant, timed in the same rounds. Its compile time is
+reported apart: the extra setup time of the twin over its eager variant (setup = build, collect the batch
+with one update, one plan at every horizon of the schedule), i.e. compiling every graph a run uses. With
+``--clock cpu`` the setup clock counts the CPU time of the C++ compiler too (inductor then compiles in this
+process, ``compile_threads=1``). Compiled rows are also given as ratios to their eager twin, and their
+``/ tdmpc`` is against the compiled tdmpc. A compile is cold only with an empty inductor cache
+(``TORCHINDUCTOR_CACHE_DIR=$(mktemp -d)``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import statistics
 import sys
 import time
@@ -33,6 +44,7 @@ class Row:
     algo: str
     group: str
     backend: str
+    compiled: bool = False
     plan_ms: float = float("nan")
     update_ms: float = float("nan")
     params: int = 0
@@ -40,6 +52,10 @@ class Row:
     error: str = ""
     profile: str = ""
     ratios: list[float] = field(default_factory=list)  # per round: step / tdmpc's step in that round
+    setup_s: float = float("nan")  # build + batch + one plan per horizon (setup clock)
+    compile_s: float = float("nan")  # compiled rows: setup_s over the eager twin's
+    eager_ratios: list[float] = field(default_factory=list)  # compiled rows, per round: step / eager twin's
+    graphs: str = ""  # compiled rows: graphs and compile wall time per hot path
 
     @property
     def step_ms(self) -> float:
@@ -47,8 +63,11 @@ class Row:
 
 
 _CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+# Setup (compilation included): the CPU clock also counts finished child processes (the C++ compiler).
+_SETUP_CLOCKS = {"wall": time.perf_counter, "cpu": lambda: sum(os.times()[:4])}
 _DEFAULT_THREADS = 0  # torch's default thread count, read in main()
 _clock = time.perf_counter
+_setup_clock = time.perf_counter
 
 
 class _Timed:
@@ -59,8 +78,10 @@ class _Timed:
         import gmdp_envs  # noqa: F401  (registers the envs)
         from agents.config import resolve_config
 
+        t_setup = _setup_clock()
         cls = agents.agent_class(algo)
-        batch = resolve_config(cls.config_class, cls.PRESETS, preset, overrides).batch_size
+        config = resolve_config(cls.config_class, cls.PRESETS, preset, overrides)
+        batch = config.batch_size
         # Seed the buffer with random actions only (no pretraining burst), and plan at the full horizon.
         fill = max(batch // 4, 64)
         settings = {"seed_steps": fill, "seed_updates": 1, "horizon_schedule_steps": 0, "std_schedule_steps": 0,
@@ -70,6 +91,10 @@ class _Timed:
         self.agent = agents.make(algo, self.env, preset=preset, **settings)
         self.agent.learn(self.env, fill * self.agent.config.action_repeat)
         self.obs, _ = self.env.reset(seed=1)
+        # One plan at every horizon the schedule reaches (with compile: every value graph a run compiles).
+        for h in range(min(config.horizon_schedule_init, config.horizon), config.horizon + 1):
+            self.agent._plan(self.obs, False, None, self.agent._gen, horizon=h)
+        self.setup_s = _setup_clock() - t_setup
         self._prev = None
         self.plan_s: list[float] = []
         self.update_s: list[float] = []
@@ -97,8 +122,9 @@ class _Timed:
 
 
 def run(env_id: str, presets: list[str], groups: list[str], backends: list[str], steps: int, warmup: int,
-        threads: int, extra: dict[str, str], profile: bool = False) -> list[Row]:
-    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset.
+        threads: int, extra: dict[str, str], profile: bool = False, compile: bool = False) -> list[Row]:
+    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset (with ``compile``, each
+    also with ``compile=True``).
 
     Per preset all variants are built first and then timed in interleaved rounds (one plan and one
     update of each variant per round), so that a slow drift of the machine's speed (other tenants of a
@@ -109,20 +135,26 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
     variants = [("tdmpc", "-", "-", {})] + [
         ("eq-tdmpc", g, b, {"group": g, "backend": b}) for g in groups for b in backends
     ]
+    modes = (False, True) if compile else (False,)
     for preset in presets:
         built: list[tuple[Row, _Timed]] = []
         for algo, group, backend, ov in variants:
-            row = Row(preset, algo, group, backend)
-            rows.append(row)
-            try:
-                timed = _Timed(env_id, algo, preset, threads, {**extra, **ov})
-                counts = timed.agent.param_counts()
-                row.params = counts["total"]
-                row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
-                built.append((row, timed))
-            except Exception as e:  # report and go on: one missing variant must not hide the others
-                row.error = _error_text(e)
-                print(_format_row(row), file=sys.stderr, flush=True)
+            for compiled in modes:
+                row = Row(preset, algo, group, backend, compiled)
+                rows.append(row)
+                try:
+                    timed = _Timed(env_id, algo, preset, threads, {**extra, **ov, **({"compile": True} if compiled else {})})
+                    if compiled and not timed.agent.compiled:
+                        raise ValueError("this agent does not compile (see the log); it runs eager")
+                    counts = timed.agent.param_counts()
+                    row.params = counts["total"]
+                    row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
+                    row.setup_s = timed.setup_s
+                    row.graphs = _graphs_text(timed.agent.compile_stats())
+                    built.append((row, timed))
+                except Exception as e:  # report and go on: one missing variant must not hide the others
+                    row.error = _error_text(e)
+                    print(_format_row(row, compile), file=sys.stderr, flush=True)
         for rnd in range(warmup + steps):
             for row, timed in built:
                 if row.error:  # failed in an earlier round: not timed again
@@ -134,23 +166,37 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
             print(f"{preset}: round {rnd + 1}/{warmup + steps} done", file=sys.stderr, flush=True)
         for row, timed in built:
             if profile and not row.error:
-                from benchmarks.speed.op_profile import OpTimes
+                from benchmarks.speed.op_profile import CompiledOpTimes, OpTimes
 
-                with OpTimes() as ops:
+                with CompiledOpTimes() if row.compiled else OpTimes() as ops:
                     timed.time_once(record=False)
                 row.profile = ops.summary()
             if not row.error:
                 row.plan_ms = 1e3 * statistics.median(timed.plan_s)
                 row.update_ms = 1e3 * statistics.median(timed.update_s)
             timed.env.close()
-        base = built[0][1] if built and built[0][0].algo == "tdmpc" and not built[0][0].error else None
-        if base is not None:
-            base_steps = [p + u for p, u in zip(base.plan_s, base.update_s)]
-            for row, timed in built:
-                if not row.error:
-                    row.ratios = [(p + u) / b for p, u, b in zip(timed.plan_s, timed.update_s, base_steps)]
+        ok = {(r.algo, r.group, r.backend, r.compiled): t for r, t in built if not r.error}
+        for row, timed in built:
+            if row.error:
+                continue
+            base = ok.get(("tdmpc", "-", "-", row.compiled))  # compiled rows: against the compiled tdmpc
+            if base is not None:
+                row.ratios = _round_ratios(timed, base)
+            eager = ok.get((row.algo, row.group, row.backend, False))
+            if row.compiled and eager is not None:
+                row.eager_ratios = _round_ratios(timed, eager)
+                row.compile_s = timed.setup_s - eager.setup_s
         built.clear()
     return rows
+
+
+def _graphs_text(stats: dict[str, dict[str, float]]) -> str:
+    return ", ".join(f"{k} {v['graphs']:.0f} graph(s) {v['seconds']:.0f} s" for k, v in stats.items())
+
+
+def _round_ratios(timed: _Timed, base: _Timed) -> list[float]:
+    """Per round: the step time of ``timed`` over that of ``base``."""
+    return [(p + u) / (bp + bu) for p, u, bp, bu in zip(timed.plan_s, timed.update_s, base.plan_s, base.update_s)]
 
 
 def _error_text(e: Exception) -> str:
@@ -158,22 +204,34 @@ def _error_text(e: Exception) -> str:
     return f"{type(e).__name__}: {e}".splitlines()[0][:160]
 
 
-def _format_row(r: Row) -> str:
+def _ratio_cells(ratios: list[float]) -> list[str]:
+    """The median of per-round ratios and their range, or dashes without a baseline."""
+    if not ratios:
+        return ["-", "-"]
+    return [f"{statistics.median(ratios):.2f}x", f"{min(ratios):.2f}-{max(ratios):.2f}x"]
+
+
+def _format_row(r: Row, compile: bool = False) -> str:
+    lead = f"| {r.preset} | {r.algo} | {r.group} | {r.backend} |"
+    if compile:
+        lead += f" {'compiled' if r.compiled else 'eager'} |"
     if r.error:
-        return f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | unavailable: {r.error} ||||||"
-    if r.ratios:
-        ratio, spread = f"{statistics.median(r.ratios):.2f}x", f"{min(r.ratios):.2f}-{max(r.ratios):.2f}x"
-    else:  # tdmpc itself was unavailable
-        ratio = spread = "-"
-    return (f"| {r.preset} | {r.algo} | {r.group} | {r.backend} | {r.plan_ms:.1f} | {r.update_ms:.1f} | "
-            f"{r.step_ms:.1f} | {ratio} | {spread} | {r.params} |")
+        return f"{lead} unavailable: {r.error} ||||||" + ("|||" if compile else "")
+    cells = [f"{r.plan_ms:.1f}", f"{r.update_ms:.1f}", f"{r.step_ms:.1f}", *_ratio_cells(r.ratios)]
+    if compile:
+        cells += [*_ratio_cells(r.eager_ratios), f"{r.compile_s:.0f}" if r.compiled else "-"]
+    return f"{lead} {' | '.join(cells)} | {r.params} |"
 
 
-def table(rows: list[Row]) -> str:
-    """Markdown table; the ratio is the median per-round step time over tdmpc's at the same preset."""
-    out = ["| preset | algo | group | backend | plan ms | update ms | step ms | / tdmpc | per-round range | params |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
-    out += [_format_row(r) for r in rows]
+def table(rows: list[Row], compile: bool = False) -> str:
+    """Markdown table; the ratio is the median per-round step time over tdmpc's at the same preset.
+
+    With ``compile``: a mode column, and for compiled rows the ratio to the eager twin and the compile time.
+    """
+    head = ["preset", "algo", "group", "backend", *(["mode"] if compile else []), "plan ms", "update ms", "step ms",
+            "/ tdmpc", "per-round range", *(["/ eager", "per-round range", "compile s"] if compile else []), "params"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += [_format_row(r, compile) for r in rows]
     return "\n".join(out)
 
 
@@ -197,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every agent")
     p.add_argument("--profile", action="store_true",
                    help="also time one plan + update per variant operator by operator (CPU ms per kind of op)")
+    p.add_argument("--compile", action="store_true",
+                   help="also time every variant with compile=True (torch.compile), compile time reported apart")
     args = p.parse_args(argv)
     import agents
     import gmdp_envs
@@ -217,24 +277,33 @@ def main(argv: list[str] | None = None) -> int:
         extra[k.strip()] = v
     import torch
 
-    global _clock, _DEFAULT_THREADS
-    _clock = _CLOCKS[args.clock]
+    global _clock, _setup_clock, _DEFAULT_THREADS
+    _clock, _setup_clock = _CLOCKS[args.clock], _SETUP_CLOCKS[args.clock]
     _DEFAULT_THREADS = torch.get_num_threads()
-    rows = run(args.env, presets, _csv(args.groups), _csv(args.backends), args.steps, args.warmup,
-               args.threads, extra, args.profile)
+    in_process = args.compile and args.clock == "cpu"  # compile workers' CPU time would not be counted
+    with torch._inductor.config.patch(compile_threads=1) if in_process else contextlib.nullcontext():
+        rows = run(args.env, presets, _csv(args.groups), _csv(args.backends), args.steps, args.warmup,
+                   args.threads, extra, args.profile, args.compile)
     threads = args.threads or "preset's"
     print(f"env {args.env}; torch {torch.__version__}, {threads} torch threads; {args.clock} clock; "
           f"medians of {args.steps} interleaved rounds after {args.warmup} warm-up rounds")
-    print(table(rows))
+    print(table(rows, args.compile))
+    if args.compile:
+        print(f"\ncompile s: setup time of the compiled variant over its eager twin ({args.clock} clock"
+              f"{', the C++ compiler included' if in_process else ''}); graphs compiled (wall time):")
+        for r in rows:
+            if r.graphs:
+                print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {r.graphs}")
     print("\nparameters per component:")
     for r in rows:
-        if not r.error:
+        if not r.error and not r.compiled:
             print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {r.components}")
     if args.profile:
         print("\nCPU time of one plan + update by operator:")
         for r in rows:
             if r.profile:
-                print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {r.profile}")
+                mode = ("compiled " if r.compiled else "eager    ") if args.compile else ""
+                print(f"  {r.preset:6s} {r.algo:9s} {r.group:4s} {r.backend:8s} {mode}{r.profile}")
     return 0
 
 

@@ -1,7 +1,11 @@
 """Where an agent step's time goes: CPU time per aten operator, and per kind of operator.
 
 torch.profiler attributes time to the wrong operators on small CPU ops with shapes recorded (we saw
-it inflate elementwise ops 10-40x), so this times each dispatched operator directly instead.
+it inflate elementwise ops 10-40x), so :class:`OpTimes` times each dispatched operator directly instead.
+Compiled code cannot run under a dispatch mode (dynamo skips such frames), so :class:`CompiledOpTimes`
+reads torch.profiler (shapes not recorded) for compiled variants: the aten operators that inductor leaves
+to their library kernels (GEMMs) by kind as above, its own generated kernels as ``compiled kernels``, and
+the compiled regions' guards and wrappers as ``compile runtime``.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ import time
 
 from torch.utils._python_dispatch import TorchDispatchMode
 
-__all__ = ["OpTimes", "KINDS"]
+__all__ = ["OpTimes", "CompiledOpTimes", "KINDS"]
 
 # aten operator names (overload packets, trailing ``_`` of in-place variants ignored) per kind.
 KINDS = {
@@ -66,3 +70,49 @@ class OpTimes(TorchDispatchMode):
         ops = ", ".join(f"{op} {ms:.0f} ({self.calls[op]})"
                         for op, ms in sorted(self.ms.items(), key=lambda kv: -kv[1])[:top])
         return f"total {total:.0f} ms: {kinds}; top ops (calls): {ops}"
+
+
+# torch.profiler events of compiled code that are not aten operators: the generated kernels' graph call
+# (its self time is inductor's own kernels) and the runtime around it (guards, wrappers).
+_COMPILED_KERNELS = ("## Call CompiledFxGraph",)
+_COMPILE_RUNTIME = ("TorchDynamo Cache Lookup", "Torch-Compiled Region", "AOTDispatcher", "Pregraph bytecode",
+                    "CompiledFunction")
+
+
+class CompiledOpTimes:
+    """Context that profiles (torch.profiler) and sums self CPU time per aten operator or compiled region."""
+
+    def __enter__(self) -> CompiledOpTimes:
+        from torch.profiler import ProfilerActivity, profile
+
+        self._prof = profile(activities=[ProfilerActivity.CPU])
+        self._prof.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._prof.__exit__(*exc)
+        self.ms: dict[str, float] = collections.defaultdict(float)
+        self.calls: dict[str, int] = collections.defaultdict(int)
+        for ev in self._prof.key_averages():
+            name = ev.key.removeprefix("aten::") if ev.key.startswith("aten::") else _region(ev.key)
+            if name is None:  # Python-level wrappers (autograd Functions' names, record_function ranges)
+                continue
+            self.ms[name] += ev.self_cpu_time_total / 1e3
+            self.calls[name] += ev.count
+
+    def by_kind(self) -> dict[str, float]:
+        """Milliseconds per kind: :func:`kind_of` for aten operators, ``compiled kernels``, ``compile runtime``."""
+        out: dict[str, float] = collections.defaultdict(float)
+        for op, ms in self.ms.items():
+            out[op if op in ("compiled kernels", "compile runtime") else kind_of(op)] += ms
+        return dict(out)
+
+    summary = OpTimes.summary
+
+
+def _region(key: str) -> str | None:
+    if key.startswith(_COMPILED_KERNELS):
+        return "compiled kernels"
+    if key.startswith(_COMPILE_RUNTIME):
+        return "compile runtime"
+    return None

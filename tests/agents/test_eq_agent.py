@@ -35,8 +35,13 @@ CASES = [(ENV_2D, "D4", "escnn"), (ENV_2D, "D8", "escnn"), (ENV_3D, "O", "escnn"
          (ENV_REACHER, "D8", "fourier")]
 SIGNED_PERMUTATION = {(ENV_2D, "D4"), (ENV_3D, "O"), (ENV_REACHER, "D8")}
 IDS = [f"{e.split('/')[1].split('-v')[0]}-{g}-{b}" for e, g, b in CASES]
-CASE_PARAMS = [pytest.param(c, id=i, marks=[needs_escnn] if c[2] == "escnn" else []) for c, i in zip(CASES, IDS)]
 BACKENDS = [pytest.param("escnn", marks=needs_escnn), "fourier"]
+# The same checks on the compiled planner (compile=True: the value estimate under torch.compile); slow, as
+# compiling is.
+PARAMS = [pytest.param((*c, False), id=i, marks=[needs_escnn] if c[2] == "escnn" else [])
+          for c, i in zip(CASES, IDS)] + [
+    pytest.param((env, group, "fourier", True), id=f"{env.split('/')[1].split('-v')[0]}-{group}-fourier-compiled",
+                 marks=pytest.mark.slow) for env, group in [(ENV_2D, "D4"), (ENV_3D, "O")]]
 # Tiny networks and planner: the properties tested do not depend on size.
 TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=3,
             mixture_coef=0.25, batch_size=16, seed_steps=10, seed_updates=2, std_schedule_steps=50,
@@ -64,7 +69,7 @@ def _plan(agent, obs, noise, prev_mean=None, eval_mode=True, std_floor=0.1):
                 num_samples=c.num_samples, num_elites=c.num_elites, num_pi=num_pi_trajs(c.mixture_coef, c.num_samples),
                 temperature=c.temperature, momentum=c.momentum, min_std=c.min_std, max_std=c.max_std,
                 discount=c.discount, noise_clip=c.noise_clip, prev_mean=prev_mean, eval_mode=eval_mode,
-                act_transforms=agent._act_transforms())
+                act_transforms=agent._act_transforms(), value_fn=agent._value_fn)
 
 
 def _noise(agent, seed):
@@ -74,11 +79,12 @@ def _noise(agent, seed):
                           agent.act_dim, torch.Generator().manual_seed(seed))
 
 
-@pytest.fixture(scope="module", params=CASE_PARAMS)
+@pytest.fixture(scope="module", params=PARAMS)
 def tiny_agent(request):
-    env_id, group, backend = request.param
+    env_id, group, backend, compiled = request.param
     env = gym.make(env_id)
-    agent = _make(env, group, backend=backend)
+    agent = _make(env, group, backend=backend, compile=compiled)
+    assert bool(agent.compiled) == compiled
     _perturb(agent)
     obs, _ = env.reset(seed=3)
     agent.signed_permutation = (env_id, group) in SIGNED_PERMUTATION
@@ -112,6 +118,8 @@ def test_planner_equivariant_every_element(tiny_agent):
                         (out.std - std).abs().max().item())
         print(f"{agent.config.group}: planner worst equivariance error {worst:.2e} over {len(rho_act)} elements")
         assert worst < 1e-4
+    if agent.compiled:  # every plan above ran the one compiled value graph (no recompiles)
+        assert agent.compile_stats()["value"]["graphs"] == 1
 
 
 def test_planner_check_has_teeth(tiny_agent):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 
+import pytest
+
 from benchmarks.speed import agent_step
 
 
@@ -43,3 +45,21 @@ def test_unavailable_variant_is_reported_not_fatal(capsys) -> None:
     assert code == 0
     out = capsys.readouterr().out
     assert "| smoke | tdmpc | - | - |" in out and "unavailable: ValueError" in out
+
+
+@pytest.mark.slow
+def test_compile_adds_a_timed_compiled_twin_with_its_compile_time(capsys) -> None:
+    code = agent_step.main(["--env", "GMDP/PointMass2D-v0", "--presets", "smoke", "--steps", "2", "--warmup", "1",
+                            "--threads", "1", "--set", "horizon=2", "--compile", "--profile"])
+    assert code == 0
+    out = capsys.readouterr().out
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in out.splitlines() if line.startswith("| smoke |")]
+    assert [r[:5] for r in rows] == [["smoke", "tdmpc", "-", "-", "eager"], ["smoke", "tdmpc", "-", "-", "compiled"]]
+    eager, compiled = rows
+    # Each mode against its own tdmpc (itself here); the compiled twin also against the eager one.
+    assert eager[8] == compiled[8] == "1.00x" and eager[10] == "-" and compiled[10].endswith("x")
+    assert eager[12] == "-" and float(compiled[12]) > 0  # compile seconds
+    graphs = out.split("graphs compiled (wall time):")[1].strip().splitlines()[0]
+    assert re.search(r"value 2 graph\(s\) .*targets 1 graph\(s\) .*losses 1 graph\(s\) .*pi_loss 1 graph\(s\)", graphs)
+    prof = out.split("CPU time of one plan + update by operator:")[1].strip().splitlines()
+    assert "compiled kernels" in prof[1] and "compiled kernels" not in prof[0]
