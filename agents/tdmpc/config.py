@@ -17,13 +17,15 @@ from agents.config import RunConfig
 class TDMPCConfig(RunConfig):
     """Every field can be overridden by name (``agents.make("tdmpc", env, batch_size=256)``).
 
-    ``compile``: run the planner's value estimate and the update's losses through ``torch.compile``
-    (inductor; on CPU it needs a C++ compiler, which ``make setup`` installs). Results equal eager ones to
-    float32 rounding and the random streams are the same. Turn it on for long runs: compiling costs tens of
-    seconds to a few minutes per graph, once per process (``horizon - horizon_schedule_init + 1`` value
-    graphs, three update graphs), in exchange for a cheaper agent step afterwards (the README's agent-step
-    table has both); leave it off for short runs, tests and debugging. With the escnn backend eq-tdmpc stays
-    eager (escnn's modules do not trace without graph breaks) and says so in the log.
+    ``compile``: run the planner's value estimate and the update's loss computations through
+    ``torch.compile`` (inductor; on CPU it needs a C++ compiler, which ``make setup`` installs). Results equal
+    eager ones to float32 rounding and the random streams are the same. A run compiles a fixed set of graphs
+    on first use, once per process: one value graph per planning horizon the schedule reaches
+    (``horizon_schedule_init`` .. ``horizon``) and one per update function (targets, TOLD losses, policy
+    loss). At preset ``cpu`` that costs minutes of CPU time and makes each agent step cheaper afterwards
+    (the README's compiled agent-step table has both), so turn it on for long runs (a 100k-step run) and
+    leave it off for short ones, tests and debugging. With the escnn backend eq-tdmpc stays eager (escnn's
+    modules do not trace without graph breaks) and logs that.
     """
 
     # environment interaction
