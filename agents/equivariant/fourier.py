@@ -42,9 +42,10 @@ Micro-benchmark (plain ``53-512-512-50`` MLP vs the equal-parameter equivariant 
     python -m agents.equivariant.fourier --groups D4,D8,O,I [--threads 1] [--rounds 8]
 
 Per-irrep weights are views into one flat parameter. The group, its irreps and the changes of basis
-are numpy constants built once; the forward pass is plain torch, holds no cached state (so optimizer and
-EMA updates take effect immediately) and works under ``torch.func.vmap`` / ``functional_call`` over
-stacked parameters.
+are built once with numpy at construction; the layers keep the changes of basis as (non-persistent) tensor
+buffers and every size as an int, so the forward pass is plain torch and reads no numpy array (what
+``torch.compile`` traces). It holds no cached state (so optimizer and EMA updates take effect immediately)
+and works under ``torch.func.vmap`` / ``functional_call`` over stacked parameters.
 
 Only groups whose irreps are all of real type are supported (dihedral groups, O, I, Oh, Ih, C1, C2);
 groups with complex-type irreps (cyclic C_N for N >= 3, T) raise a ``ValueError`` pointing to the
@@ -643,6 +644,10 @@ class FourierMLP(nn.Module):
         self.hidden_fields = tuple(hidden)
         self.first_layer_norm_tanh = bool(first_layer_norm_tanh)
         self.order = int(group.order())
+        # Plain ints: a forward pass under torch.compile must read no numpy array (a representation's size
+        # is its numpy change of basis' shape, which dynamo would guard on as a tensor).
+        self.in_size = int(in_repr.size)
+        self.out_size = int(out_repr.size)
 
         sides = [in_repr, *hidden, out_repr]
         self.layers = nn.ModuleList(FourierLinear(group, a, b) for a, b in zip(sides[:-1], sides[1:]))
@@ -655,16 +660,6 @@ class FourierMLP(nn.Module):
         else:
             self.norm_weight = None
             self.norm_bias = None
-
-    @property
-    def in_size(self) -> int:
-        """Input dimension."""
-        return self.in_repr.size
-
-    @property
-    def out_size(self) -> int:
-        """Output dimension."""
-        return self.out_repr.size
 
     def _layer_norm_tanh(self, h: torch.Tensor, c: int, batch: int) -> torch.Tensor:
         # Statistics over all |G| c features of each sample (invariant under the regular permutations).
