@@ -35,7 +35,7 @@ CASES = [
 
 
 def _make(algo: str, env: gym.Env, **kw):
-    if algo == "eq-tdmpc":
+    if algo == "eq-tdmpc" and kw.get("backend") != "fourier":  # the fourier backend needs no escnn
         pytest.importorskip("escnn")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
