@@ -20,6 +20,7 @@ from torch._dynamo.utils import counters
 import agents
 import gmdp_envs  # noqa: F401  (registers the envs)
 from agents.tdmpc.planner import PlanNoise, estimate_value, num_pi_trajs, plan
+from tests.agents.test_tdmpc_agent import Recorder
 
 ENV_2D, ENV_3D = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0"
 TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=2,
@@ -163,18 +164,6 @@ def test_compiled_update_losses_and_gradients_equal_eager(compiled_agent) -> Non
     agent.pi_optim.zero_grad(set_to_none=True)
     stats = agent.compile_stats()
     assert all(stats[k]["graphs"] == 1 for k in ("targets", "losses", "pi_loss"))
-
-
-class Recorder(gym.Wrapper):
-    """Records every action passed to step."""
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.actions: list[np.ndarray] = []
-
-    def step(self, action):
-        self.actions.append(np.array(action, copy=True))
-        return self.env.step(action)
 
 
 def test_compiled_run_graph_count_plain_checkpoint_and_resume(tmp_path) -> None:
