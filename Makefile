@@ -4,13 +4,14 @@ VENV      ?= .venv
 VPY       := $(VENV)/bin/python
 STAMP     := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
-APT_PKGS  := gfortran libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+APT_PKGS  := gfortran g++ libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 
 .PHONY: setup sysdeps test test-numpy2 demo bench clean
 
 setup: $(STAMP)
 
-# escnn's py3nj needs a Fortran compiler; headless rendering needs EGL (Mesa).
+# escnn's py3nj needs a Fortran compiler; compile=True (torch.compile on CPU) a C++ compiler; headless
+# rendering needs EGL (Mesa).
 sysdeps:
 	@missing=$$(for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \

@@ -120,8 +120,22 @@ def _check_pip(args: list[str]) -> None:
             assert a in (".", "torch") or a.startswith("https://download.pytorch.org/whl/"), a
 
 
+ENV_ASSIGNMENT = re.compile(r"[A-Z_][A-Z0-9_]*=")
+
+
+def _strip_env_assignments(words: list[str]) -> list[str]:
+    """Drop leading ``NAME=value`` words (a ``$(...)`` value split by shlex spans words up to its ``)``)."""
+    while words and ENV_ASSIGNMENT.match(words[0]):
+        value, words = words[0].split("=", 1)[1], words[1:]
+        if value.startswith("$("):
+            while not value.endswith(")"):
+                value, words = words[0], words[1:]
+    return words
+
+
 def check_command(words: list[str]) -> None:
     """Check one README shell command with the program that would run it."""
+    words = _strip_env_assignments(words)
     prog, args = words[0], words[1:]
     if prog == "make":
         _check_make(args)

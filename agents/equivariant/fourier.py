@@ -42,9 +42,10 @@ Micro-benchmark (plain ``53-512-512-50`` MLP vs the equal-parameter equivariant 
     python -m agents.equivariant.fourier --groups D4,D8,O,I [--threads 1] [--rounds 8]
 
 Per-irrep weights are views into one flat parameter. The group, its irreps and the changes of basis
-are numpy constants built once; the forward pass is plain torch, holds no cached state (so optimizer and
-EMA updates take effect immediately) and works under ``torch.func.vmap`` / ``functional_call`` over
-stacked parameters.
+are built once with numpy at construction; the layers keep the changes of basis as (non-persistent) tensor
+buffers and every size as an int, so the forward pass is plain torch and reads no numpy array (what
+``torch.compile`` traces). It holds no cached state (so optimizer and EMA updates take effect immediately)
+and works under ``torch.func.vmap`` / ``functional_call`` over stacked parameters.
 
 Only groups whose irreps are all of real type are supported (dihedral groups, O, I, Oh, Ih, C1, C2);
 groups with complex-type irreps (cyclic C_N for N >= 3, T) raise a ``ValueError`` pointing to the
@@ -134,6 +135,7 @@ class _Segment:
             offset += n
         self.to_iso = np.asarray(cob_inv, dtype=np.float64)[order, :]
         self.from_iso = np.asarray(cob, dtype=np.float64)[:, order]
+        self.field_size = self.to_iso.shape[1]  # an int, so that forward passes read no numpy array (compile)
         self.start = int(start)
         self.size = pos * mult
         self.stop = self.start + self.size
@@ -145,7 +147,7 @@ class _Segment:
     def to_layout(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, size)`` escnn-basis slice -> the layer input layout (see class doc)."""
         if self.regular:
-            order = self.to_iso.shape[1]
+            order = self.field_size
             # escnn orders regular fields field-major, (B, c, |G|). Swapping only the two outer axes
             # copies contiguous runs of |G| (about twice as fast as a full transpose to (|G|, c, B));
             # the transposed view is then read directly by the first GEMM.
@@ -206,7 +208,13 @@ def _segments(group, spec) -> list[_Segment]:
 
 
 def _is_plain(*tensors) -> bool:
-    """Whether no tensor is wrapped by a torch.func transform (vmap, grad): then out= kernels may be used."""
+    """Whether the hand-written kernels may run: eager mode, no tensor wrapped by a torch.func transform.
+
+    Under ``torch.compile`` the composite ops are traced instead, so that the compiler sees (and can fuse)
+    every pass; the custom Functions' ``out=`` buffers would hide them from it.
+    """
+    if torch.compiler.is_compiling():
+        return False
     wrapped = torch._C._functorch.is_functorch_wrapped_tensor
     return not any(t is not None and wrapped(t) for t in tensors)
 
@@ -553,8 +561,10 @@ class FourierLinear(nn.Module):
         acc: dict[tuple[int, IrrepId], torch.Tensor] = {}
         for (o, r, i, n_out, n_in), w in zip(self._blocks, weights):
             w = w.reshape(n_out, n_in)
-            xb = blocks[i][r]
-            y = torch.matmul(w, xb)
+            xb, d = blocks[i][r], self._dims[r]
+            # Batch-innermost GEMMs, as the Function does: torch.compile lowers matmul(matrix, stack) to a
+            # GEMM over transposed copies of the activations instead.
+            y = torch.mm(w, xb[0]).unsqueeze(0) if d == 1 else torch.bmm(w.expand(d, n_out, n_in), xb)
             if r == self._trivial and (o, r) not in acc:
                 y = y + biases[o].reshape(1, -1, 1)
             acc[(o, r)] = y if (o, r) not in acc else acc[(o, r)] + y
@@ -634,6 +644,10 @@ class FourierMLP(nn.Module):
         self.hidden_fields = tuple(hidden)
         self.first_layer_norm_tanh = bool(first_layer_norm_tanh)
         self.order = int(group.order())
+        # Plain ints: a forward pass under torch.compile must read no numpy array (a representation's size
+        # is its numpy change of basis' shape, which dynamo would guard on as a tensor).
+        self.in_size = int(in_repr.size)
+        self.out_size = int(out_repr.size)
 
         sides = [in_repr, *hidden, out_repr]
         self.layers = nn.ModuleList(FourierLinear(group, a, b) for a, b in zip(sides[:-1], sides[1:]))
@@ -646,16 +660,6 @@ class FourierMLP(nn.Module):
         else:
             self.norm_weight = None
             self.norm_bias = None
-
-    @property
-    def in_size(self) -> int:
-        """Input dimension."""
-        return self.in_repr.size
-
-    @property
-    def out_size(self) -> int:
-        """Output dimension."""
-        return self.out_repr.size
 
     def _layer_norm_tanh(self, h: torch.Tensor, c: int, batch: int) -> torch.Tensor:
         # Statistics over all |G| c features of each sample (invariant under the regular permutations).
@@ -674,6 +678,10 @@ class FourierMLP(nn.Module):
         out = torch.addcmul(shift, h2.reshape(self.order, c, batch), scale)
         return torch.tanh(out).reshape(self.order, c * batch)
 
+    # Under torch.compile every call is one nested region: its graph is compiled once per input shape and
+    # reused at every step of a rollout and by the twin Q heads (compiling is then several times cheaper).
+    # In eager mode the decorator only calls forward.
+    @torch.compiler.nested_compile_region
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map ``(B, in_repr.size)`` to ``(B, out_repr.size)`` (plain tensors, escnn's bases)."""
         if x.dim() != 2 or x.shape[1] != self.in_size:
