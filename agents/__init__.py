@@ -4,12 +4,15 @@
 >>> env = gym.make("GMDP/PointMass2D-v0")
 >>> agent = agents.make("tdmpc", env, preset="cpu", seed=0, batch_size=128)
 >>> agent.learn(env, 10_000)            # 10k environment steps (counting action repeat)
->>> agent.save("ckpt.pt"); agent = agents.load("ckpt.pt", env)
+>>> agent.save("ckpt.pt"); agent = agents.load("ckpt.pt", env)   # or agents.load("ckpt.pt") to act / evaluate
 
 Agent classes are imported lazily so that ``import agents`` stays cheap (no escnn / SB3 import).
 Every agent class provides ``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict),
 ``__init__(env, config)``, ``_from_checkpoint(ckpt, env)``, and the layout of its checkpoint:
 ``CHECKPOINT_FORMAT`` (an int, bumped when the layout changes) and ``CHECKPOINT_ENTRIES`` (entry -> type).
+
+Nothing here changes process-wide state (threads, denormals, the allocator): a training program opts in
+to those with :func:`agents.runtime.configure`. Library messages go to :mod:`logging` (quiet by default).
 """
 
 from __future__ import annotations
@@ -24,6 +27,9 @@ from agents.config import field_names
 
 ALGOS: tuple[str, ...] = ("tdmpc", "eq-tdmpc", "sac", "tdmpc-aug", "sac-aug")
 PRESETS: tuple[str, ...] = ("paper", "cpu", "smoke")
+#: The preset ``make`` (and ``gmdp-bench run``) uses unless told otherwise: sized for a 2-core CPU.
+#: (``paper`` holds the published hyperparameters, the defaults of each config dataclass.)
+DEFAULT_PRESET = "cpu"
 
 # name -> "module:Class"; imported only when used.
 _REGISTRY: dict[str, str] = {
@@ -69,8 +75,9 @@ def config_fields(name: str) -> list[str]:
     return field_names(agent_class(name).config_class)
 
 
-def make(name: str, env: gym.Env, preset: str = "cpu", seed: int = 0, **overrides: Any) -> Any:
-    """Create agent ``name`` for ``env`` with ``preset`` and per-field ``overrides`` (strings are coerced).
+def make(name: str, env: gym.Env, preset: str = DEFAULT_PRESET, seed: int = 0, **overrides: Any) -> Any:
+    """Create agent ``name`` for ``env`` with ``preset`` (default :data:`DEFAULT_PRESET`) and per-field
+    ``overrides`` (strings are coerced).
 
     ``tdmpc-aug`` and ``sac-aug`` are ``tdmpc`` and ``sac`` with replay augmentation: ``augment=<group>``,
     ``"auto"`` unless given (the saved agent is a ``tdmpc`` / ``sac`` with that field set).
@@ -93,14 +100,21 @@ def make(name: str, env: gym.Env, preset: str = "cpu", seed: int = 0, **override
     return cls(env, config)
 
 
-def load(path: str | Path, env: gym.Env) -> Any:
-    """Load an agent saved with ``agent.save(path)``; training continues exactly where it stopped.
+def load(path: str | Path, env: gym.Env | None = None, device: str | None = None) -> Any:
+    """Load an agent saved with ``agent.save(path)``, with its complete training state.
+
+    ``env``: the env to build the agent for; its next ``learn(env, ...)`` continues the saved episode in it
+    exactly where training stopped. Without one (for acting and evaluation: ``evaluate`` takes its own env),
+    the env the agent was saved with is made by its registered id and ``gym.make`` kwargs to read its spaces
+    and symmetry, then closed; its id must be registered in this process (``import gmdp_envs`` for GMDP).
+    ``device``: where the networks go (``"cpu"``, ``"cuda:0"``); None: the saved config's device.
 
     Loading runs no code from the file (see ``agents.checkpoint``). Raises FileNotFoundError for a missing
     file and ``agents.checkpoint.CheckpointError`` (a ValueError, one line naming the file) for a file that
-    is unreadable, holds anything but tensors and plain data, or is not a checkpoint of the current layout.
+    is unreadable, holds anything but tensors and plain data, is not a checkpoint of the current layout,
+    or (without ``env``) names an env that cannot be made here.
     """
-    from agents.checkpoint import CheckpointError, check_layout, read
+    from agents.checkpoint import CheckpointError, check_layout, make_saved_env, read
 
     ckpt = read(path)
     algo = ckpt.get("algo")
@@ -110,6 +124,11 @@ def load(path: str | Path, env: gym.Env) -> Any:
     cls = agent_class(algo)
     check_layout(ckpt, path, algo, cls.CHECKPOINT_FORMAT, cls.CHECKPOINT_ENTRIES,
                  getattr(cls, "CHECKPOINT_OPTIONAL", None))
+    if device is not None:
+        ckpt["config"] = {**ckpt["config"], "device": str(device)}  # checked with the rest of the config
+    made = env is None
+    if made:
+        env = make_saved_env(ckpt, path)
     try:
         return cls._from_checkpoint(ckpt, env)
     except CheckpointError:
@@ -118,6 +137,9 @@ def load(path: str | Path, env: gym.Env) -> Any:
         what = " ".join(str(e).split())[:300]
         raise CheckpointError(f"{path}: cannot restore the {algo} agent from it ({type(e).__name__}: "
                               f"{what})") from e
+    finally:
+        if made:
+            env.close()
 
 
-__all__ = ["ALGOS", "PRESETS", "make", "load", "config_fields", "agent_class", "algo_name", "group_field"]
+__all__ = ["ALGOS", "PRESETS", "DEFAULT_PRESET", "make", "load", "config_fields", "agent_class", "algo_name", "group_field"]

@@ -17,9 +17,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import torch
 
-__all__ = ["CheckpointError", "write", "read", "check_plain", "check_layout"]
+__all__ = ["CheckpointError", "UnreadableCheckpoint", "write", "read", "check_plain", "check_layout", "env_entry", "make_saved_env"]
 
 _PLAIN = (str, int, float, bool, type(None))
 _ALLOWED = "tensors, numbers, strings, bools, None, and lists, tuples and dicts of those"
@@ -27,6 +28,11 @@ _ALLOWED = "tensors, numbers, strings, bools, None, and lists, tuples and dicts 
 
 class CheckpointError(ValueError):
     """A checkpoint file that cannot be used: unreadable, refused, or of another layout (one-line message)."""
+
+
+class UnreadableCheckpoint(CheckpointError):
+    """A damaged file (truncated, not a torch file, not a dict), as opposed to one refused for what it holds:
+    a training run may fall back to an earlier checkpoint for this one, never for a refused one."""
 
 
 def _first_bad(obj: Any) -> tuple[str, str] | None:
@@ -178,7 +184,7 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
         return CheckpointError(f"{path}: refused: it holds pickled objects ({', '.join(sorted(unsafe))}); {tail}")
     reason = str(error).split("WeightsUnpickler error:", 1)[-1]
     reason = next((ln.strip() for ln in reason.splitlines() if ln.strip()), type(error).__name__)[:200]
-    return CheckpointError(f"{path}: not a readable checkpoint (torch's restricted unpickler: {reason})")
+    return UnreadableCheckpoint(f"{path}: not a readable checkpoint (torch's restricted unpickler: {reason})")
 
 
 def read(path: str | Path) -> dict[str, Any]:
@@ -195,9 +201,10 @@ def read(path: str | Path) -> dict[str, Any]:
         raise _refusal(path, e) from None
     except Exception as e:  # truncated or not a torch file: report it, not a traceback
         line = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {line})") from None
+        raise UnreadableCheckpoint(f"{path}: not a readable checkpoint ({type(e).__name__}: {line})") from None
     if not isinstance(ckpt, dict):
-        raise CheckpointError(f"{path}: not an agent checkpoint (it holds a {type(ckpt).__name__}, not a dict)")
+        raise UnreadableCheckpoint(f"{path}: not an agent checkpoint (it holds a {type(ckpt).__name__}, "
+                                   "not a dict)")
     check_plain(ckpt, path)
     return ckpt
 
@@ -230,3 +237,39 @@ def check_layout(ckpt: Mapping[str, Any], path: str | Path, algo: str, fmt: int,
         if not isinstance(ckpt[k], typ) or (isinstance(ckpt[k], bool) and typ is int):
             names = " or ".join(t.__name__ for t in (typ if isinstance(typ, tuple) else (typ,)))
             raise CheckpointError(f"{path}: entry '{k}' is a {type(ckpt[k]).__name__}, expected {names}")
+
+
+def env_entry(env: gym.Env) -> dict[str, Any]:
+    """What ``agents.load`` needs to make the env again without being given one: its registered id, its
+    ``gym.make`` kwargs (None where they are not plain data) and its time limit (None: no spec)."""
+    spec = getattr(env, "spec", None)
+    if spec is None:
+        return {"id": None, "kwargs": None, "max_episode_steps": None}
+    kwargs = dict(spec.kwargs)
+    return {"id": spec.id, "kwargs": kwargs if _first_bad(kwargs) is None else None,
+            "max_episode_steps": spec.max_episode_steps}
+
+
+def make_saved_env(ckpt: Mapping[str, Any], path: str | Path) -> gym.Env:
+    """The env a checkpoint's agent was built for, made by its registered id with its saved kwargs.
+
+    Only an id already registered in this process is made (the file names no code to import); the kwargs
+    are plain data. Raises CheckpointError saying what to pass instead otherwise.
+    """
+    saved = ckpt.get("env") or {"id": ckpt.get("env_id"), "kwargs": {}, "max_episode_steps": None}
+    env_id, kwargs, limit = saved.get("id"), saved.get("kwargs"), saved.get("max_episode_steps")
+    how = "pass the env to agents.load(path, env)"
+    if not isinstance(env_id, str):
+        raise CheckpointError(f"{path}: its agent was built for an env without a registered id; {how}")
+    if env_id not in gym.registry:
+        raise CheckpointError(f"{path}: its agent was built for env {env_id!r}, which is not registered in this "
+                              f"process; import the package that registers it (e.g. gmdp_envs) or {how}")
+    if not isinstance(kwargs, dict):
+        raise CheckpointError(f"{path}: the gym.make arguments of its env {env_id!r} were not saved (they are "
+                              f"not plain data); {how}")
+    extra = {} if limit is None else {"max_episode_steps": int(limit)}
+    try:
+        return gym.make(env_id, **kwargs, **extra)
+    except Exception as e:
+        line = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        raise CheckpointError(f"{path}: cannot make its env {env_id!r} ({type(e).__name__}: {line}); {how}") from e

@@ -21,17 +21,17 @@ _FALSE = {"0", "false", "no", "off", "n", "f"}
 
 @dataclasses.dataclass
 class RunConfig:
-    """The fields every agent's config starts with: the preset that built it, the seed, where torch runs."""
+    """The fields every agent's config starts with: the preset that built it, the seed, where torch runs.
 
-    preset: str = "paper"
-    seed: int = 0
-    device: str = "cpu"
-    num_threads: int = 0  # torch.set_num_threads; 0 leaves torch's default alone
+    Threads and other process-wide CPU settings are not part of an agent's config: see ``agents.runtime``.
+    """
+
+    preset: str = "paper"  # the preset the config was resolved from (the dataclass defaults are paper's)
+    seed: int = 0  # seeds the networks' initialization and every random stream of the agent
+    device: str = "cpu"  # torch device of the networks: "cpu" or "cuda[:N]"
 
     def validate(self) -> None:
-        """Raise ValueError for a negative thread count or a device torch cannot name."""
-        if self.num_threads < 0:
-            raise ValueError(f"num_threads must be >= 0, got {self.num_threads}")
+        """Raise ValueError for a device torch cannot name."""
         if self.device != "cpu" and not self.device.startswith("cuda"):
             raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
 
@@ -148,8 +148,13 @@ def resolve_config(
     return config_cls(**values)
 
 
+# Fields that configs saved by an earlier gmdp hold and this one ignores (num_threads: now agents.runtime).
+_RETIRED_FIELDS = ("num_threads",)
+
+
 def config_from_dict(config_cls: type[C], data: Mapping[str, Any]) -> C:
-    """Rebuild a config saved with ``dataclasses.asdict`` (checks names and types)."""
+    """Rebuild a config saved with ``dataclasses.asdict`` (checks names and types; retired fields dropped)."""
+    data = {k: v for k, v in data.items() if k not in _RETIRED_FIELDS}
     check_names(config_cls, data, what="config field")
     hints = _field_types(config_cls)
     return config_cls(**{k: coerce(v, hints[k], k) for k, v in data.items()})

@@ -7,10 +7,11 @@ the SB3 replay buffer); it reads ``env.unwrapped.symmetry`` without importing :m
 from __future__ import annotations
 
 import os
-import sys
 import warnings
 from collections.abc import Sequence
 from typing import Any
+
+from agents.caller import stacklevel_outside
 
 __all__ = ["resolve_group", "default_group", "require_symmetry", "AUGMENT_CONSEQUENCE"]
 
@@ -22,16 +23,6 @@ AUGMENT_CONSEQUENCE = "augmented transitions under {name} are only approximately
 _AUTO_2D = ("D8", "D4", "D2", "D1")
 _AUTO_3D = ("I", "O")
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
-
-
-def _caller_stacklevel(skip_dirs: Sequence[str]) -> int:
-    """``stacklevel`` for a ``warnings.warn`` in the function calling this one that names the first frame
-    outside ``agents`` and ``skip_dirs`` (the user's code rather than the library's)."""
-    prefixes = (_PACKAGE_DIR, *skip_dirs)
-    level, frame = 2, sys._getframe(2)  # level 1: our caller's line; 2: the frame that called it
-    while frame is not None and frame.f_code.co_filename.startswith(prefixes):
-        frame, level = frame.f_back, level + 1
-    return level
 
 
 def resolve_group(symmetry: Any, name: str,
@@ -58,7 +49,7 @@ def resolve_group(symmetry: Any, name: str,
         warnings.warn(
             f"group {name} is not a symmetry of this env (its exact group is {symmetry.exact_group}): "
             + consequence.format(name=name),
-            stacklevel=_caller_stacklevel(skip_dirs),
+            stacklevel=stacklevel_outside(_PACKAGE_DIR, *skip_dirs),
         )
     return name
 

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from agents import checkpoint, runtime
+from agents import checkpoint
 from agents.config import RunConfig, config_from_dict
 from agents.tdmpc.agent import check_spaces, env_snapshot, max_episode_steps, restore_env_snapshot
 
@@ -86,9 +86,8 @@ class SACConfig(RunConfig):
 
 SAC_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "cpu": {"net_arch": "128,128", "batch_size": 128, "num_threads": 1},
-    "smoke": {"net_arch": "32,32", "batch_size": 32, "learning_starts": 50, "buffer_size": 20_000,
-              "num_threads": 1},
+    "cpu": {"net_arch": "128,128", "batch_size": 128},
+    "smoke": {"net_arch": "32,32", "batch_size": 32, "learning_starts": 50, "buffer_size": 20_000},
 }
 
 
@@ -167,15 +166,17 @@ class SAC:
         "algo": str, "format": int, "config": dict, "sb3_state_dicts": dict, "sb3_tensors": dict,
         "counters": dict, "replay_buffer": dict, "episode": dict, "rng": dict, "action_space_rng": dict,
     }
+    # Entries a checkpoint may lack (written since they were added): the env to make for agents.load(path).
+    CHECKPOINT_OPTIONAL: ClassVar[dict[str, Any]] = {"env": dict}
 
     def __init__(self, env: gym.Env, config: SACConfig) -> None:
         if not isinstance(config, SACConfig):
             raise ValueError(f"config must be a SACConfig, got {type(config).__name__}")
         config.validate()
         self.config = config
-        runtime.configure(config.num_threads)
         self.obs_dim, self.act_dim = check_spaces(env)
         self._max_episode_steps = max_episode_steps(env)
+        self._env_entry = checkpoint.env_entry(env)  # how agents.load(path) makes this env again
         self._env_ref: Any = None
         self._needs_restore = False
         self._episode: dict[str, Any] = {"obs": None, "rewards": [], "env_rng_state": None, "env_snapshot": None}
@@ -360,6 +361,7 @@ class SAC:
             "replay_buffer": _buffer_state(m.replay_buffer),
             "episode": self._episode, "rng": self._rng,
             "action_space_rng": m.action_space.np_random.bit_generator.state,
+            "env": self._env_entry,
         }, path)
 
     @classmethod

@@ -12,6 +12,7 @@ Exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (not
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from pathlib import Path
@@ -72,6 +73,8 @@ def _add_bootstrap_args(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (exposed for documentation and tests)."""
+    import agents  # the presets (no torch import)
+
     p = _Parser(prog="gmdp-bench", description=__doc__.split("\n\n")[0],
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -101,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
     seeds.add_argument("--seed-list", help="explicit seeds, e.g. 0,3,7")
     r.add_argument("--steps", type=_steps, help="environment steps per run (counting action repeat)")
-    r.add_argument("--preset", default="cpu", help="agent preset: paper, cpu or smoke (default cpu)")
+    r.add_argument("--preset", default=agents.DEFAULT_PRESET,
+                   help=f"agent preset: {', '.join(agents.PRESETS)} (default {agents.DEFAULT_PRESET})")
     r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable); see the rule below")
     r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default steps/10)")
@@ -289,6 +293,9 @@ def cmd_report(a: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point of ``gmdp-bench``; returns the exit code."""
     args = build_parser().parse_args(argv)
+    # The library logs (a line per finished run, damaged files); the command shows that on stderr.
+    logging.basicConfig(format="%(message)s", stream=sys.stderr)
+    logging.getLogger("benchmarks").setLevel(logging.INFO)
     if args.command == "list":
         return cmd_list()
     if args.command == "run":

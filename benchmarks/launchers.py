@@ -1,12 +1,13 @@
 """Launchers: run a sweep's runs as independent processes, locally or as Ray tasks, with progress bars.
 
-Both launchers hand each run to :func:`benchmarks.runner.execute_run` in a separate process and follow
+Both launchers hand each run to :func:`benchmarks.runner.run_in_worker` in a separate process and follow
 progress through the store (each run's ``progress.json``), so the parent needs nothing from the workers
 but the shared results directory (on a cluster: a shared file system).
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import sys
@@ -14,11 +15,12 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from benchmarks.runner import DONE, FAILED, LOCKED, SKIPPED, child_main, execute_run, is_done
+from benchmarks.runner import DONE, FAILED, LOCKED, SKIPPED, child_main, is_done, run_in_worker
 from benchmarks.spec import RunSpec
-from benchmarks.store import RunFiles, RunLock, RunLocked
+from benchmarks.store import DAMAGED, DamagedRun, RunFiles, RunLock, RunLocked
 
 LAUNCHERS = ("local", "ray")
+logger = logging.getLogger(__name__)  # one line per finished run when there are no progress bars
 _POLL_S = 0.5
 
 
@@ -76,7 +78,7 @@ class SweepProgress:
         if result.get("error"):
             msg += f"  ({result['error']})"
         if not self.enabled:
-            print(msg, file=sys.stderr, flush=True)
+            logger.info(msg)
             return
         bar = self.bars.pop(spec.run_id, None)
         if bar is not None:
@@ -100,7 +102,11 @@ def _outcome_from_store(spec: RunSpec, root: Path, exitcode: int | None) -> dict
         return {"run_id": spec.run_id, "status": LOCKED, "error": "locked by another process", "env_steps": None}
     if exitcode == 4:
         return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": None}
-    meta = files.read_meta() or {}
+    try:
+        files.check()
+        meta = files.read_meta() or {}
+    except DamagedRun as e:  # the worker left it alone (exit code 5), or it was damaged meanwhile
+        return {"run_id": spec.run_id, "status": DAMAGED, "error": str(e), "env_steps": None}
     status = meta.get("status")
     if exitcode in (0, 1) and status in (DONE, FAILED):
         err = (meta.get("error") or {}).get("message") if status == FAILED else None
@@ -119,7 +125,7 @@ def _record_crash(files: RunFiles, why: str) -> None:
             if meta.get("status") in ("running", "pending", None):
                 meta.update(status="failed", error={"type": "WorkerDied", "message": why, "traceback": ""})
                 files.write_meta(meta)
-    except (RunLocked, FileNotFoundError):
+    except (RunLocked, FileNotFoundError, DamagedRun):  # held by another process, gone, or unreadable
         pass
 
 
@@ -163,7 +169,7 @@ def run_local(specs: Sequence[RunSpec], root: Path, workers: int = 1,
 
 
 def _ray_entry(spec: RunSpec, root: str) -> dict[str, Any]:
-    return execute_run(spec, root)
+    return run_in_worker(spec, root)
 
 
 def run_ray(specs: Sequence[RunSpec], root: Path, address: str | None = None,

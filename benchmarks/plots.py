@@ -15,9 +15,12 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from agents.caller import stacklevel_outside
+
 METRIC_NAMES = ("IQM", "Mean", "Median", "Optimality Gap")
 DEFAULT_REPS = 2000
 BASELINE_ALGO = "tdmpc"
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep  # warnings point past it, at the caller
 
 
 def _as_frame(data: pd.DataFrame | str | os.PathLike[str]) -> pd.DataFrame:
@@ -52,7 +55,7 @@ def final_score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[
     dropped = sorted(set(scores["env"]) - set(envs))
     if dropped:
         warnings.warn(f"envs not run by every algorithm are left out of the aggregates: {dropped}",
-                      stacklevel=2)
+                      stacklevel=stacklevel_outside(_PACKAGE_DIR))
     out: dict[str, np.ndarray] = {}
     for lb in labels:
         cols = []

@@ -4,17 +4,18 @@ Order per chunk (``eval_every`` env steps): ``learn`` -> append train rows -> sa
 -> probe the policy's equivariance (:mod:`benchmarks.probe`) -> write eval rows (idempotent by env_step).
 A process killed anywhere resumes from the last checkpoint; since agents resume bit-exactly and evaluation
 and probe use their own RNG derived from (seed, env_step), the resumed run records the same eval curve as
-an uninterrupted one.
+an uninterrupted one. The checkpoint before the last one is kept: a damaged last checkpoint is set aside
+and the run resumes from that one (and so still records the same curve).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import logging
 import math
 import os
 import platform
-import shutil
 import socket
 import subprocess
 import sys
@@ -28,13 +29,14 @@ import numpy as np
 
 from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.spec import RunSpec
-from benchmarks.store import RunFiles, RunLock, RunLocked
+from benchmarks.store import DAMAGED, DamagedRun, RunFiles, RunLock, RunLocked
 
-# Outcomes returned by execute_run.
+# Outcomes returned by execute_run (and the store's DAMAGED: a run folder that cannot be read, left alone).
 DONE, FAILED, SKIPPED, LOCKED, INTERRUPTED = "done", "failed", "skipped", "locked", "interrupted"
 _VERSION_PACKAGES = ("gmdp", "numpy", "torch", "escnn", "gymnasium", "mujoco", "dm_control", "shimmy",
                      "stable_baselines3", "pandas", "rliable", "ray")
 _PROGRESS_INTERVAL_S = 1.0
+logger = logging.getLogger(__name__)
 _PROGRESS_SLICE = 100  # env steps per learn() call at least (see the chunk loop)
 
 
@@ -114,37 +116,49 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def _save_checkpoint(agent: Any, path: Path) -> None:
-    """``agent.save`` into a temporary path, then rename over the old checkpoint (atomic)."""
+def _save_checkpoint(agent: Any, files: RunFiles) -> None:
+    """``agent.save`` into a temporary file, fsynced; the current checkpoint becomes the previous one, and
+    the new one takes its place (a crash in between leaves the previous one, which resume falls back to)."""
+    path = files.checkpoint_path
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    if tmp.is_dir():
-        shutil.rmtree(tmp)
     agent.save(tmp)
-    if not tmp.exists():
-        raise RuntimeError(f"agent.save({tmp}) wrote nothing at that path")
-    if tmp.is_dir():
-        # A directory cannot replace a non-empty directory atomically: move the old one aside first
-        # (a crash in between leaves checkpoint.old, which resume picks up below).
-        old = path.with_name(path.name + ".old")
-        if path.exists():
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(path, old)
-        os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+    if not tmp.is_file():
+        raise RuntimeError(f"agent.save({tmp}) wrote no file at that path")
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    if path.exists():
+        os.replace(path, files.previous_checkpoint_path)
+    os.replace(tmp, path)
 
 
-def _set_threads(n: int) -> None:
+def _resume(files: RunFiles, env: Any) -> tuple[Any, str | None]:
+    """The agent of the run's newest readable checkpoint (None: there is none), and a note when that is not
+    ``checkpoint.pt``. A damaged ``checkpoint.pt`` is renamed ``checkpoint.damaged.pt`` (kept for a look,
+    and out of the way of the next save); a refused one (``CheckpointError``) is never skipped."""
+    import agents
+    from agents.checkpoint import UnreadableCheckpoint
+
+    path, prev = files.checkpoint_path, files.previous_checkpoint_path
+    damage = None
+    if path.exists():
+        try:
+            return agents.load(path, env), None
+        except UnreadableCheckpoint as e:
+            damage = e
+    if not prev.exists():
+        if damage is None:
+            return None, None
+        raise DamagedRun(f"{damage}; there is no earlier checkpoint to resume from: to restart the run from "
+                         f"scratch, move {files.dir} away (or delete it) and run the same command again")
     try:
-        import torch
-
-        torch.set_num_threads(max(1, int(n)))
-    except ImportError:
-        pass
+        agent = agents.load(prev, env)
+    except UnreadableCheckpoint as e:
+        raise DamagedRun(f"{damage or f'{path}: missing'}, and {e}: to restart the run from scratch, move "
+                         f"{files.dir} away (or delete it) and run the same command again") from None
+    if damage is None:  # killed between the two renames of a save: the previous one is the newest
+        return agent, f"{path.name} missing; resumed from {prev.name}"
+    os.replace(path, path.with_name("checkpoint.damaged.pt"))
+    return agent, f"{damage}; set aside as checkpoint.damaged.pt, resumed from {prev.name}"
 
 
 def execute_run(spec: RunSpec, root: str | os.PathLike[str],
@@ -169,10 +183,14 @@ def execute_run(spec: RunSpec, root: str | os.PathLike[str],
 
 
 def is_done(files: RunFiles, steps: int) -> bool:
-    """Whether the run in ``files`` finished at least ``steps`` env steps, its last eval recorded."""
-    meta = files.read_meta() or {}
-    n = int(meta.get("env_steps", 0) or 0)
-    return meta.get("status") == "done" and n >= steps and n in files.eval_steps()
+    """Whether the run in ``files`` finished at least ``steps`` env steps, its last eval recorded (False for
+    a damaged run folder: the worker reports it)."""
+    try:
+        meta = files.read_meta() or {}
+        n = int(meta.get("env_steps", 0) or 0)
+        return meta.get("status") == "done" and n >= steps and n in files.eval_steps()
+    except DamagedRun:
+        return False
 
 
 def _base_meta(spec: RunSpec) -> dict[str, Any]:
@@ -187,8 +205,11 @@ def _base_meta(spec: RunSpec) -> dict[str, Any]:
 
 def _execute_locked(spec: RunSpec, files: RunFiles,
                     on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
+    try:
+        files.check()
+    except DamagedRun as e:  # left as it is: status, plot and report show it too
+        return {"run_id": spec.run_id, "status": DAMAGED, "error": str(e), "env_steps": None}
     meta = files.read_meta() or _base_meta(spec)
-    have_ckpt = files.checkpoint_path.exists()
     if is_done(files, spec.steps):
         return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": meta["env_steps"]}
     # The protocol may be extended (more --steps) but the eval cadence of a run is fixed at its start.
@@ -223,31 +244,32 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         last_total = elapsed
 
     try:
-        _set_threads(spec.threads)
         t0 = time.perf_counter()
         import gymnasium as gym
 
         import agents
         import gmdp_envs  # noqa: F401  (registers the suite in this process)
+        from agents import runtime
+        from benchmarks.scores import max_return
         from benchmarks.spec import _ensure_env_registered
 
         _ensure_env_registered(spec.env)
         env = gym.make(spec.env)
         eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
-        if not have_ckpt and files.dir.joinpath("checkpoint.pt.old").exists():
-            os.replace(files.dir / "checkpoint.pt.old", files.checkpoint_path)  # crash mid dir-replace
-            have_ckpt = True
-        if have_ckpt:
-            agent = agents.load(files.checkpoint_path, env)
-        else:
+        agent, note = _resume(files, env)
+        if note is not None:
+            logger.warning("%s: %s", spec.run_id, note)
+            meta["history"][-1]["checkpoint"] = note
+        resumed = agent is not None
+        if not resumed:
             env.reset(seed=spec.seed)  # seeds the env RNG; the agent's own learn loop takes over from here
             agent = agents.make(spec.algo, env, preset=spec.preset, seed=spec.seed, **spec.agent_overrides())
         timings["setup_s"] += time.perf_counter() - t0
         step = int(agent.env_steps)
-        meta["history"][-1]["resumed_from"] = step if have_ckpt else None
+        meta["history"][-1]["resumed_from"] = step if resumed else None
         meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
                     env_spec=_env_spec(env), versions=package_versions(), git=git_info(), host=host_info(),
-                    env_steps=step)
+                    env_steps=step, max_return=max_return(env))
         files.write_meta(meta)
         # Rows logged after the checkpoint belong to a chunk that died before saving: it is redone.
         files.put_train([], after_step=step)
@@ -286,10 +308,11 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                 publish()
             files.put_train(rows, after_step=step)
             t0 = time.perf_counter()
-            _save_checkpoint(agent, files.checkpoint_path)
+            _save_checkpoint(agent, files)
             timings["save_s"] += time.perf_counter() - t0
             step = int(agent.env_steps)
             meta["env_steps"] = step
+            meta["runtime"] = runtime.settings()  # what this chunk trained with (threads, denormals, malloc)
             meta["steps_per_s"] = step / timings["learn_s"] if timings["learn_s"] > 0 else None
             tick_total()
             files.write_meta(meta)
@@ -342,12 +365,22 @@ def _evaluate(agent: Any, eval_env: Any, spec: RunSpec, files: RunFiles, step: i
     progress["env_step"] = step
 
 
+def run_in_worker(spec: RunSpec, root: str | os.PathLike[str]) -> dict[str, Any]:
+    """:func:`execute_run` in a worker process of its own, under the CPU settings of a run: ``spec.threads``
+    torch threads, denormals flushed, freed memory kept (``agents.runtime.configure``; process-wide)."""
+    from agents import runtime
+
+    runtime.configure(threads=spec.threads)
+    return execute_run(spec, root)
+
+
 def child_main(spec: RunSpec, root: str) -> int:
-    """Entry point of a worker process: exit code 0 done, 1 failed, 3 locked, 4 skipped (already done)."""
+    """Entry point of a worker process: exit code 0 done, 1 failed, 3 locked, 4 skipped (already done),
+    5 damaged (its files cannot be read; left alone)."""
     try:
-        res = execute_run(spec, root)
+        res = run_in_worker(spec, root)
     except KeyboardInterrupt:
         return 130
-    code = {DONE: 0, FAILED: 1, LOCKED: 3, SKIPPED: 4}.get(res["status"], 1)
+    code = {DONE: 0, FAILED: 1, LOCKED: 3, SKIPPED: 4, DAMAGED: 5}.get(res["status"], 1)
     sys.stdout.flush()
     return code

@@ -330,10 +330,12 @@ def check_out_dir(path: str | os.PathLike[str]) -> Path:
 
 
 def build_sweep(algos: str, envs: str, n_seeds: int | None = None, seed_list: str | None = None,
-                preset: str = "cpu", steps: int | None = None, eval_every: int | None = None,
+                preset: str | None = None, steps: int | None = None, eval_every: int | None = None,
                 eval_episodes: int | None = None, sets: Sequence[str] = (), threads: int = 1,
                 probe_states: int = 4) -> list[RunSpec]:
-    """Validate every input and return the sweep's runs (cross product algo x env x seed)."""
+    """Validate every input and return the sweep's runs (cross product algo x env x seed); ``preset`` None
+    is ``agents.DEFAULT_PRESET``."""
+    preset = _agents().DEFAULT_PRESET if preset is None else preset
     presets = preset_names()
     if preset not in presets:
         raise SpecError(f"unknown preset {preset!r}; allowed: {', '.join(presets)}")

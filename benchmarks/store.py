@@ -7,12 +7,15 @@ Layout of a sweep directory::
                                  the equivariance probe of the evaluation (runs from before it lack them)
     DIR/<run id>/train.csv       the agent's log dicts (one row per dict)
     DIR/<run id>/checkpoint.pt   ``agent.save`` of the last finished chunk (for resume)
+    DIR/<run id>/checkpoint.prev.pt  the one before it (resume falls back to it if checkpoint.pt is damaged)
     DIR/<run id>/progress.json   live progress for the sweep's progress bars
     DIR/<run id>/.lock           ``flock`` target: held by the process training the run
 
 Every file is replaced as a whole (written to a temporary file in the same folder, fsynced, then
 ``os.replace``d), so a reader or a SIGKILL never sees half a file. CSVs are small (one row per eval
-episode / log dict), so rewriting them is cheap and keeps writes idempotent.
+episode / log dict), so rewriting them is cheap and keeps writes idempotent. A run folder whose files
+cannot be read anyway (a disk error, a bad copy, an edit) raises :class:`DamagedRun`; the loaders report
+it as a run of status ``damaged`` and leave it out, so one damaged folder never stops the others.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ RUN_JSON = "run.json"
 EVAL_CSV = "eval.csv"
 TRAIN_CSV = "train.csv"
 CHECKPOINT = "checkpoint.pt"
+PREVIOUS_CHECKPOINT = "checkpoint.prev.pt"
 PROGRESS_JSON = "progress.json"
 LOCK_FILE = ".lock"
 
@@ -44,6 +48,12 @@ EVAL_COLUMNS = ("env_step", "episode", "return", "wall_time")
 PROBE_COLUMNS = ("equivariance_mean", "equivariance_max", "equivariance_group")
 # Statuses a run.json can hold. "running" is only trusted while the run's lock is held.
 STATUSES = ("pending", "running", "partial", "done", "failed")
+#: The status the loaders give a run folder whose files cannot be read.
+DAMAGED = "damaged"
+
+
+class DamagedRun(ValueError):
+    """A file of a run folder that exists but cannot be read; the message is one line naming the file."""
 
 
 # --------------------------------------------------------------------------- atomic writes
@@ -235,20 +245,36 @@ class RunFiles:
         return self.dir / CHECKPOINT
 
     @property
+    def previous_checkpoint_path(self) -> Path:
+        return self.dir / PREVIOUS_CHECKPOINT
+
+    @property
     def progress_path(self) -> Path:
         return self.dir / PROGRESS_JSON
 
     def read_meta(self) -> dict[str, Any] | None:
-        """run.json as a dict, or None if the run was never started."""
-        return read_json(self.meta_path)
+        """run.json as a dict, or None if the run was never started; :class:`DamagedRun` if unreadable."""
+        try:
+            meta = read_json(self.meta_path)
+        except (ValueError, OSError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+            raise _damaged(self.meta_path, e) from None
+        if meta is not None and not isinstance(meta, dict):
+            raise DamagedRun(f"{self.meta_path}: damaged (holds a JSON {type(meta).__name__}, not an object)")
+        return meta
+
+    def check(self) -> None:
+        """Raise :class:`DamagedRun` for the first of run.json, eval.csv and train.csv that cannot be read."""
+        self.read_meta()
+        self.read_eval()
+        self.read_train()
 
     def write_meta(self, meta: Mapping[str, Any]) -> None:
         """Replace run.json."""
         atomic_write_json(self.meta_path, dict(meta))
 
     def read_eval(self) -> pd.DataFrame:
-        """eval.csv (empty frame with the eval columns if absent)."""
-        return read_csv(self.eval_path, EVAL_COLUMNS)
+        """eval.csv (empty frame with the eval columns if absent); :class:`DamagedRun` if unreadable."""
+        return _read_table(self.eval_path, EVAL_COLUMNS, EVAL_COLUMNS[:3])
 
     def put_eval(self, env_step: int, returns: Sequence[float], wall_time: float,
                  probe: Mapping[str, Any] | None = None) -> None:
@@ -275,8 +301,8 @@ class RunFiles:
         return sorted({int(s) for s in df["env_step"]}) if len(df) else []
 
     def read_train(self) -> pd.DataFrame:
-        """train.csv (empty frame if absent)."""
-        return read_csv(self.train_path, ("env_step",))
+        """train.csv (empty frame if absent); :class:`DamagedRun` if unreadable."""
+        return _read_table(self.train_path, ("env_step",), ("env_step",))
 
     def put_train(self, rows: Sequence[Mapping[str, Any]], after_step: int) -> None:
         """Append ``rows`` to train.csv, first dropping rows logged after ``after_step``.
@@ -285,8 +311,8 @@ class RunFiles:
         from a chunk that died before its checkpoint and is being redone, so dropping them avoids duplicates.
         """
         old = self.read_train()
-        if len(old) and "env_step" in old:
-            old = old[pd.to_numeric(old["env_step"], errors="coerce") <= after_step]
+        if len(old):
+            old = old[old["env_step"] <= after_step]
         new = pd.DataFrame([dict(r) for r in rows])
         if not len(new) and not self.train_path.exists():
             return
@@ -303,6 +329,26 @@ class RunFiles:
             return read_json(self.progress_path)
         except (json.JSONDecodeError, OSError):
             return None
+
+
+def _damaged(path: Path, error: BaseException) -> DamagedRun:
+    line = (str(error).strip().splitlines() or [""])[0][:200]
+    return DamagedRun(f"{path}: damaged ({type(error).__name__}: {line})")
+
+
+def _read_table(path: Path, columns: Sequence[str], numeric: Sequence[str]) -> pd.DataFrame:
+    """A CSV of the store; :class:`DamagedRun` unless it parses and its ``numeric`` columns are complete
+    numbers (a cut-off last line leaves a gap there)."""
+    try:
+        df = read_csv(path, columns)
+    except (ValueError, OSError) as e:  # pandas' ParserError and UnicodeDecodeError are ValueErrors
+        raise _damaged(path, e) from None
+    for c in numeric:
+        if c not in df:
+            raise DamagedRun(f"{path}: damaged (no {c!r} column)")
+        if len(df) and (not pd.api.types.is_numeric_dtype(df[c]) or df[c].isna().any()):
+            raise DamagedRun(f"{path}: damaged (column {c!r} holds missing or non-numeric values)")
+    return df
 
 
 def iter_run_dirs(root: str | os.PathLike[str]) -> Iterator[Path]:
@@ -363,27 +409,45 @@ def _assign_labels(rows: list[dict[str, Any]], overrides: list[Mapping[str, Any]
 
 
 def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
-    """One row per run folder under ``root``: identity, state, steps, timings, parameter count.
+    """One row per run folder under ``root``: identity, state, steps, timings, parameter count, the maximum
+    return scores are made with (NaN: raw returns).
 
-    ``label`` names the algorithm variant for tables and plots (see :func:`_assign_labels`).
+    ``label`` names the algorithm variant for tables and plots (see :func:`_assign_labels`). A folder whose
+    files cannot be read has status ``damaged`` and its reason in ``error`` (no label).
     """
+    from benchmarks.scores import max_return_of
+
     rows = []
     all_overrides: list[Mapping[str, Any]] = []
     for d in iter_run_dirs(root):
-        meta = RunFiles(d).read_meta() or {}
+        files = RunFiles(d)
+        damage = None
+        try:
+            meta = files.read_meta() or {}
+        except DamagedRun as e:
+            meta, damage = {}, str(e)
+        if damage is None:
+            try:
+                files.read_eval()
+                files.read_train()
+            except DamagedRun as e:
+                damage = str(e)
         ov = meta.get("overrides") or {}
         timings = meta.get("timings") or {}
         params = meta.get("param_counts") or {}
+        env = meta.get("env")
+        # Runs recorded before run.json held the maximum return get the one their env declares now.
+        max_ret = meta["max_return"] if "max_return" in meta else (max_return_of(env) if env else None)
         rows.append({
             "run_id": d.name,
             "algo": meta.get("algo"),
             "group": meta.get("group"),
             "label": None,
-            "env": meta.get("env"),
+            "env": env,
             "seed": meta.get("seed"),
             "preset": meta.get("preset"),
             "overrides": json.dumps(ov, sort_keys=True, default=_json_default),
-            "status": run_state(meta, d),
+            "status": DAMAGED if damage else run_state(meta, d),
             "env_steps": int(meta.get("env_steps", 0) or 0),
             "target_steps": meta.get("steps"),
             "wall_s": timings.get("total_s"),
@@ -392,13 +456,15 @@ def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
             "steps_per_s": meta.get("steps_per_s"),
             "params": params.get("total", sum(v for v in params.values() if isinstance(v, (int, float)))
                                  if params else None),
-            "error": (meta.get("error") or {}).get("message") if meta.get("error") else None,
+            "max_return": max_ret,
+            "error": damage or ((meta.get("error") or {}).get("message") if meta.get("error") else None),
             "path": str(d),
         })
         all_overrides.append(ov)
-    _assign_labels(rows, all_overrides)
+    healthy = [i for i, r in enumerate(rows) if r["status"] != DAMAGED]
+    _assign_labels([rows[i] for i in healthy], [all_overrides[i] for i in healthy])
     cols = list(META_COLUMNS) + ["env_steps", "target_steps", "wall_s", "learn_s", "eval_s",
-                                 "steps_per_s", "params", "error", "path"]
+                                 "steps_per_s", "params", "max_return", "error", "path"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -406,21 +472,31 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
     """All eval episodes under ``root`` as one long-format DataFrame.
 
     Columns: run_id, algo, group, label, env, seed, preset, overrides, status, env_step, episode,
-    return, score (= return / 1000, the suite's maximum return), wall_time, and the :data:`PROBE_COLUMNS`
-    (NaN where an evaluation has no probe, e.g. in runs from before it). One row per eval episode.
-    Runs without evaluations contribute no rows (see :func:`load_runs` for every run).
+    return, score, score_unit, wall_time, and the :data:`PROBE_COLUMNS` (NaN where an evaluation has no
+    probe, e.g. in runs from before it). One row per eval episode. ``score`` is the return over the maximum
+    return the env declares (GMDP tasks: return / 1000), else the raw return; ``score_unit`` says which
+    (:func:`benchmarks.scores.score_unit`). Runs without evaluations, and damaged ones, contribute no rows
+    (see :func:`load_runs` for every run).
     """
+    from benchmarks.scores import score_unit
+
     runs = load_runs(root)
     frames = []
-    for r in runs.itertuples(index=False):
-        ev = RunFiles(Path(r.path)).read_eval()
+    for r in runs[runs["status"] != DAMAGED].itertuples(index=False):
+        try:
+            ev = RunFiles(Path(r.path)).read_eval()
+        except DamagedRun:  # damaged since load_runs read it: left out like the others
+            continue
         if not len(ev):
             continue
         ev = ev.reindex(columns=[*ev.columns, *(c for c in PROBE_COLUMNS if c not in ev)])
         for c in META_COLUMNS:
             ev[c] = getattr(r, c)
+        max_ret = None if pd.isna(r.max_return) else float(r.max_return)
+        ev["score"] = ev["return"].astype("float64") / (max_ret or 1.0)
+        ev["score_unit"] = score_unit(max_ret)
         frames.append(ev)
-    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "wall_time", *PROBE_COLUMNS]
+    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "score_unit", "wall_time", *PROBE_COLUMNS]
     if not frames:
         return pd.DataFrame(columns=cols)
     df = pd.concat(frames, ignore_index=True)
@@ -429,6 +505,5 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
     df["return"] = df["return"].astype("float64")
     df["seed"] = df["seed"].astype("int64")
     df[list(PROBE_COLUMNS[:2])] = df[list(PROBE_COLUMNS[:2])].astype("float64")
-    df["score"] = df["return"] / 1000.0
     return df[cols].sort_values(["env", "label", "seed", "env_step", "episode"], kind="stable",
                                 ignore_index=True)

@@ -14,12 +14,13 @@
 
 Hidden widths start at the plain widths divided by sqrt(|G|) (in regular fields) and are then adjusted so
 that each component's parameter count is within a few percent of the plain TD-MPC component's; both counts
-are printed when the agent is made.
+are logged at INFO (logger ``agents.equivariant.agent``) when the agent is built.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import logging
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from agents import DEFAULT_PRESET
 from agents.groups import require_symmetry, resolve_group
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC
@@ -47,6 +49,8 @@ from .networks import (
 )
 
 __all__ = ["EqTDMPC", "EqTDMPCConfig", "EQ_PRESETS", "resolve_group"]
+
+logger = logging.getLogger(__name__)
 
 # Which config flag switches which component.
 _FLAG = {"encoder": "eq_encoder", "dynamics": "eq_dynamics", "reward": "eq_reward", "q1": "eq_q", "q2": "eq_q",
@@ -119,17 +123,14 @@ class EqTDMPC(TDMPC):
     config_class: ClassVar[type] = EqTDMPCConfig
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = EQ_PRESETS
 
-    def __init__(self, env: Any, config: EqTDMPCConfig, verbose: bool = True) -> None:
-        """Build the agent for ``env`` (which must expose ``env.unwrapped.symmetry``).
-
-        ``verbose``: print the per-component parameter counts of tdmpc and eq-tdmpc (on by default).
-        """
-        self._verbose = verbose
+    def __init__(self, env: Any, config: EqTDMPCConfig) -> None:
+        """Build the agent for ``env`` (which must expose ``env.unwrapped.symmetry``); logs the per-component
+        parameter counts of tdmpc and eq-tdmpc at INFO."""
         self._eq: dict[str, Any] | None = None
         super().__init__(env, config)
 
     @classmethod
-    def plan_param_counts(cls, env: Any, preset: str = "cpu", **overrides: Any) -> dict[str, dict[str, Any]]:
+    def plan_param_counts(cls, env: Any, preset: str = DEFAULT_PRESET, **overrides: Any) -> dict[str, dict[str, Any]]:
         """:meth:`component_plan` for ``env`` at ``preset``/``overrides`` without building any network.
 
         Cheap even at preset ``paper`` with the icosahedral group: only the widths are searched.
@@ -140,7 +141,7 @@ class EqTDMPC(TDMPC):
         config = resolve_config(cls.config_class, cls.PRESETS, preset, overrides)
         config.validate()
         agent = cls.__new__(cls)  # only what component_plan reads; no networks, buffers or optimizers
-        agent.config, agent._eq, agent._verbose = config, None, False
+        agent.config, agent._eq = config, None
         agent.symmetry = getattr(env.unwrapped, "symmetry", None)
         agent.obs_dim, agent.act_dim = check_spaces(env)
         agent.device = torch.device("cpu")
@@ -255,17 +256,18 @@ class EqTDMPC(TDMPC):
             else:
                 components[key] = plain[key]
         self.eq_plan = comp_plan
-        if self._verbose:
-            print(f"eq-tdmpc: group {eq['name']} (|G|={sp.order}), backend {c.backend}, latent "
-                  f"{sp.latent_fields} regular fields = {latent_dim} dims (tdmpc: {c.latent_dim})")
+        if logger.isEnabledFor(logging.INFO):
+            lines = [f"eq-tdmpc: group {eq['name']} (|G|={sp.order}), backend {c.backend}, latent "
+                     f"{sp.latent_fields} regular fields = {latent_dim} dims (tdmpc: {c.latent_dim})"]
             for key, p in comp_plan.items():
                 n, ref = _n_params(components[key]), p["tdmpc"]
                 desc = f"{list(p['hidden_fields'])} regular fields" if p["equivariant"] else "plain"
-                print(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
+                lines.append(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
+            logger.info("\n".join(lines))
         return components
 
-    # Written only with the fourier backend (escnn checkpoints keep TD-MPC's layout).
-    CHECKPOINT_OPTIONAL: ClassVar[dict[str, Any]] = {"fourier_basis": int}
+    # fourier_basis: written only with the fourier backend (escnn checkpoints keep TD-MPC's layout).
+    CHECKPOINT_OPTIONAL: ClassVar[dict[str, Any]] = {**TDMPC.CHECKPOINT_OPTIONAL, "fourier_basis": int}
 
     def _state(self) -> dict[str, Any]:
         """TD-MPC's checkpoint plus, with the fourier backend, the version of its irrep bases."""

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents import checkpoint, runtime
+from agents import checkpoint
 from agents.config import config_from_dict
 from agents.groups import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
@@ -84,16 +84,18 @@ class TDMPC:
         "model_target": dict, "optim": dict, "pi_optim": dict, "buffer": dict, "counters": dict,
         "episode": dict, "rng": dict,
     }
+    # Entries a checkpoint may lack (written since they were added): the env to make for agents.load(path).
+    CHECKPOINT_OPTIONAL: ClassVar[dict[str, Any]] = {"env": dict}
 
     def __init__(self, env: gym.Env, config: TDMPCConfig) -> None:
         if not isinstance(config, self.config_class):
             raise ValueError(f"config must be a {self.config_class.__name__}, got {type(config).__name__}")
         config.validate()
         self.config = config
-        runtime.configure(config.num_threads)
         self.device = torch.device(config.device)
         self.obs_dim, self.act_dim = check_spaces(env)
         self.env_spec_id = getattr(getattr(env, "spec", None), "id", None)
+        self._env_entry = checkpoint.env_entry(env)  # how agents.load(path) makes this env again
         self.symmetry = getattr(env.unwrapped, "symmetry", None)
         self._max_episode_steps = max_episode_steps(env)
 
@@ -465,6 +467,7 @@ class TDMPC:
             "format": CHECKPOINT_FORMAT,
             "config": dataclasses.asdict(self.config),
             "env_id": self.env_spec_id,
+            "env": self._env_entry,
             "model": self.model.state_dict(),
             "model_target": self.model_target.state_dict(),
             "optim": self.optim.state_dict(),

@@ -88,9 +88,8 @@ class TDMPCConfig(RunConfig):
 #: Presets as overrides of the published defaults.
 TDMPC_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    # Sized so that one agent step (plan + one update) stays near 50 ms on 2 CPU cores
-    # (benchmarks/speed/agent_step.py measures it). One torch thread: at these sizes a second thread
-    # gains little, and parallel runs on a shared machine make multi-threaded torch collapse (spin waits).
+    # Sized so that one agent step (plan + one update) stays near 50 ms on 2 CPU cores with one torch
+    # thread (benchmarks/speed/agent_step.py measures it; threads are the process's: agents.runtime).
     "cpu": {
         "enc_dim": 128,
         "mlp_dim": 128,
@@ -98,7 +97,6 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "num_elites": 32,
         "iterations": 4,
         "batch_size": 128,
-        "num_threads": 1,
     },
     # Tiny: tests and smoke sweeps (a 2000-env-step run takes seconds).
     "smoke": {
@@ -114,6 +112,5 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "std_schedule_steps": 500,
         "horizon_schedule_steps": 500,
         "max_buffer_size": 100_000,
-        "num_threads": 1,
     },
 }

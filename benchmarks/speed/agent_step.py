@@ -9,6 +9,9 @@ is switched off). All variants of a preset are timed in interleaved rounds (one 
 each per round), and the timings are medians over ``--steps`` rounds after ``--warmup`` rounds. The
 ratio to tdmpc is the median of the per-round ratios (each variant's step over tdmpc's step in the same
 round), printed with their range over the rounds: how far the load of a shared machine moves it.
+It measures under the CPU settings of a ``gmdp-bench`` worker, applied once for the whole process
+(``agents.runtime.configure(threads=--threads)``: denormals flushed to zero, freed memory kept), and
+prints them above the table.
 A variant that cannot be built (e.g. eq-tdmpc not installed yet, or a backend missing) is reported as
 unavailable with the reason, and the other rows still run.
 """
@@ -47,14 +50,13 @@ class Row:
 
 
 _CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
-_DEFAULT_THREADS = 0  # torch's default thread count, read in main()
 _clock = time.perf_counter
 
 
 class _Timed:
     """One built agent ready to be timed: its planner call and its update."""
 
-    def __init__(self, env_id: str, algo: str, preset: str, threads: int, overrides: dict[str, Any]) -> None:
+    def __init__(self, env_id: str, algo: str, preset: str, overrides: dict[str, Any]) -> None:
         import agents
         import gmdp_envs  # noqa: F401  (registers the envs)
         from agents.config import resolve_config
@@ -64,9 +66,8 @@ class _Timed:
         # Seed the buffer with random actions only (no pretraining burst), and plan at the full horizon.
         fill = max(batch // 4, 64)
         settings = {"seed_steps": fill, "seed_updates": 1, "horizon_schedule_steps": 0, "std_schedule_steps": 0,
-                    **({"num_threads": threads} if threads > 0 else {}), **overrides}
+                    **overrides}
         self.env = gym.make(env_id)
-        self._set_threads(0)
         self.agent = agents.make(algo, self.env, preset=preset, **settings)
         self.agent.learn(self.env, fill * self.agent.config.action_repeat)
         self.obs, _ = self.env.reset(seed=1)
@@ -74,17 +75,7 @@ class _Timed:
         self.plan_s: list[float] = []
         self.update_s: list[float] = []
 
-    @staticmethod
-    def _set_threads(n: int) -> None:
-        # torch's thread count is process-global: each agent runs with its own setting (or the default).
-        import torch
-
-        n = n if n > 0 else _DEFAULT_THREADS
-        if n > 0:
-            torch.set_num_threads(n)
-
     def time_once(self, record: bool) -> None:
-        self._set_threads(self.agent.config.num_threads)
         t = _clock()
         _, self._prev = self.agent._plan(self.obs, False, self._prev, self.agent._gen)
         t_plan = _clock() - t
@@ -97,8 +88,9 @@ class _Timed:
 
 
 def run(env_id: str, presets: list[str], groups: list[str], backends: list[str], steps: int, warmup: int,
-        threads: int, extra: dict[str, str], profile: bool = False) -> list[Row]:
-    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset.
+        extra: dict[str, str], profile: bool = False) -> list[Row]:
+    """Measure tdmpc, then eq-tdmpc for every group and backend, at every preset (in this process's CPU
+    settings: :func:`main` applies ``agents.runtime.configure``).
 
     Per preset all variants are built first and then timed in interleaved rounds (one plan and one
     update of each variant per round), so that a slow drift of the machine's speed (other tenants of a
@@ -115,7 +107,7 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
             row = Row(preset, algo, group, backend)
             rows.append(row)
             try:
-                timed = _Timed(env_id, algo, preset, threads, {**extra, **ov})
+                timed = _Timed(env_id, algo, preset, {**extra, **ov})
                 counts = timed.agent.param_counts()
                 row.params = counts["total"]
                 row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
@@ -190,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", default="escnn", help="comma-separated eq-tdmpc backends")
     p.add_argument("--steps", type=int, default=20, help="timed calls per measurement")
     p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--threads", type=int, default=0, help="torch threads for every agent (0: the preset's choice)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads of the process, as gmdp-bench's --threads (default 1; 0: torch's default)")
     p.add_argument("--clock", choices=sorted(_CLOCKS), default="wall",
                    help="wall: elapsed time; cpu: this process's CPU time (all threads summed; with "
                         "--threads 1 it approximates an idle machine's single-core time on a busy one)")
@@ -207,8 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     bad = [x for x in presets if x not in agents.PRESETS]
     if bad:
         p.error(f"unknown preset(s) {bad}; allowed: {', '.join(agents.PRESETS)}")
-    if args.steps < 1 or args.warmup < 0:
-        p.error("--steps must be >= 1 and --warmup >= 0")
+    if args.steps < 1 or args.warmup < 0 or args.threads < 0:
+        p.error("--steps must be >= 1, --warmup >= 0 and --threads >= 0")
     extra = {}
     for kv in args.set:
         if "=" not in kv:
@@ -217,13 +210,15 @@ def main(argv: list[str] | None = None) -> int:
         extra[k.strip()] = v
     import torch
 
-    global _clock, _DEFAULT_THREADS
+    from agents import runtime
+
+    global _clock
     _clock = _CLOCKS[args.clock]
-    _DEFAULT_THREADS = torch.get_num_threads()
-    rows = run(args.env, presets, _csv(args.groups), _csv(args.backends), args.steps, args.warmup,
-               args.threads, extra, args.profile)
-    threads = args.threads or "preset's"
-    print(f"env {args.env}; torch {torch.__version__}, {threads} torch threads; {args.clock} clock; "
+    settings = runtime.configure(threads=args.threads or None)  # a gmdp-bench worker's settings
+    rows = run(args.env, presets, _csv(args.groups), _csv(args.backends), args.steps, args.warmup, extra,
+               args.profile)
+    print(f"env {args.env}; torch {torch.__version__}; runtime settings {settings} "
+          f"(agents.runtime.configure, as in gmdp-bench workers); {args.clock} clock; "
           f"medians of {args.steps} interleaved rounds after {args.warmup} warm-up rounds")
     print(table(rows))
     print("\nparameters per component:")

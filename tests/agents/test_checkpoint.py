@@ -13,7 +13,7 @@ import torch
 
 import agents
 import gmdp_envs  # noqa: F401  (registers the envs)
-from agents.checkpoint import CheckpointError, check_plain, write
+from agents.checkpoint import CheckpointError, UnreadableCheckpoint, check_plain, write
 
 ENV = "GMDP/PointMass2D-v0"
 SMALL = {"tdmpc": {"seed_steps": 20}, "eq-tdmpc": {"seed_steps": 20, "group": "D4"}, "sac": {"learning_starts": 20}}
@@ -41,7 +41,9 @@ def _crafted(ckpt: dict, tmp_path: Path, **entries) -> Path:
 def test_a_saved_checkpoint_holds_only_plain_data_and_loads(saved, tmp_path) -> None:
     algo, ckpt, steps = saved
     check_plain(ckpt, "ckpt")
-    assert ckpt["algo"] == algo and set(ckpt) == set(agents.agent_class(algo).CHECKPOINT_ENTRIES)
+    cls = agents.agent_class(algo)
+    assert ckpt["algo"] == algo and set(cls.CHECKPOINT_ENTRIES) <= set(ckpt)
+    assert set(ckpt) - set(cls.CHECKPOINT_ENTRIES) <= set(cls.CHECKPOINT_OPTIONAL) and "env" in ckpt
     back = agents.load(_crafted(ckpt, tmp_path), gym.make(ENV))
     assert back.env_steps == steps >= 40
 
@@ -71,6 +73,7 @@ def test_payload_entries_are_refused_and_never_run(saved, tmp_path, payload) -> 
             agents.load(path, gym.make(ENV))
         text = str(err.value)
         assert "\n" not in text and text.startswith(f"{path}: ") and message in text, (name, text)
+        assert not isinstance(err.value, UnreadableCheckpoint), name  # refused, not damaged: no fallback
         assert not marker.exists(), name
     # Control: the crafted files are live, an unrestricted unpickler does create the file.
     torch.load(_crafted(ckpt, tmp_path, **cases["nested"][0]), weights_only=False)
@@ -118,16 +121,23 @@ def test_damaged_and_foreign_files_are_reported(tmp_path) -> None:
     agents.make("tdmpc", env, preset="smoke").save(path)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(path.read_bytes()[:2000])
-    with pytest.raises(CheckpointError, match="truncated.pt: not a readable checkpoint"):
+    # Damaged files are UnreadableCheckpoints (a run may fall back to an earlier checkpoint for them)...
+    with pytest.raises(UnreadableCheckpoint, match="truncated.pt: not a readable checkpoint"):
         agents.load(truncated, env)
     text = tmp_path / "text.pt"
     text.write_text("not a checkpoint")
-    with pytest.raises(CheckpointError, match="text.pt: not a readable checkpoint"):
+    with pytest.raises(UnreadableCheckpoint, match="text.pt: not a readable checkpoint"):
         agents.load(text, env)
     tensor = tmp_path / "tensor.pt"
     torch.save(torch.zeros(2), tensor)
-    with pytest.raises(CheckpointError, match="not an agent checkpoint .it holds a Tensor"):
+    with pytest.raises(UnreadableCheckpoint, match="not an agent checkpoint .it holds a Tensor"):
         agents.load(tensor, env)
+    # ... refused ones are not.
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(1)}, foreign)
+    with pytest.raises(CheckpointError, match="not an agent checkpoint") as err:
+        agents.load(foreign, env)
+    assert not isinstance(err.value, UnreadableCheckpoint)
     with pytest.raises(FileNotFoundError, match="nope.pt"):
         agents.load(tmp_path / "nope.pt", env)
 

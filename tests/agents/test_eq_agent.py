@@ -6,6 +6,7 @@ ablations, backend resolution. Cases with the escnn backend skip where escnn is 
 from __future__ import annotations
 
 import importlib.util
+import logging
 import subprocess
 import sys
 import warnings
@@ -195,10 +196,14 @@ def test_param_counts_equal_for_both_backends(env_id, groups):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_built_counts_match_plan_and_are_printed(capsys, backend):
+def test_built_counts_match_plan_and_are_logged_at_info(capsys, caplog, backend):
     env = gym.make(ENV_2D)
-    agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4", backend=backend)
-    out = capsys.readouterr().out
+    with caplog.at_level(logging.INFO, logger="agents.equivariant.agent"):
+        agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4", backend=backend)
+    (record,) = [r for r in caplog.records if r.name == "agents.equivariant.agent"]
+    assert record.levelno == logging.INFO
+    out = record.getMessage()
+    assert capsys.readouterr() == ("", "")  # logged, not printed
     counts = agent.param_counts()
     for key, p in agent.eq_plan.items():
         assert counts[key] == p["eq_tdmpc"]

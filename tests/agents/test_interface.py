@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
 import agents
 import gmdp_envs  # noqa: F401
+from agents.checkpoint import CheckpointError
 
 ENV = "GMDP/PointMass2D-v0"
 
@@ -66,3 +68,72 @@ def test_load_dispatches_on_the_saved_algo(tmp_path) -> None:
     torch.save({"weights": torch.zeros(1)}, tmp_path / "b.pt")
     with pytest.raises(ValueError, match="not an agent checkpoint"):
         agents.load(tmp_path / "b.pt", env)
+
+
+@pytest.mark.parametrize("algo,overrides", [("tdmpc", {"seed_steps": 5}), ("sac", {"learning_starts": 5}),
+                                            ("eq-tdmpc", {"seed_steps": 5, "group": "D4", "backend": "fourier"})])
+def test_load_without_env_acts_and_evaluates_as_the_saved_agent(tmp_path, algo, overrides) -> None:
+    env = gym.make(ENV)
+    agent = agents.make(algo, env, preset="smoke", seed=3, **overrides)
+    agent.learn(env, 40)
+    agent.save(tmp_path / "a.pt")
+    back = agents.load(tmp_path / "a.pt")  # the env is made from its saved id (gmdp_envs is imported)
+    assert type(back) is type(agent) and back.config == agent.config and back.env_steps == agent.env_steps
+    obs = env.reset(seed=11)[0]
+    assert np.array_equal(back.act(obs), agent.act(obs))
+    assert back.evaluate(gym.make(ENV), 1, seed=5) == agent.evaluate(gym.make(ENV), 1, seed=5)
+    # ... and it trains on exactly as the agent loaded with an env does.
+    with_env = agents.load(tmp_path / "a.pt", gym.make(ENV))
+    back.learn(gym.make(ENV), 40)
+    with_env.learn(gym.make(ENV), 40)
+    assert back.evaluate(gym.make(ENV), 1, seed=6) == with_env.evaluate(gym.make(ENV), 1, seed=6)
+
+
+def test_load_without_env_makes_the_saved_env_with_its_kwargs(tmp_path) -> None:
+    env = gym.make("GMDP/PointMass3D-v0", n_balls=2, max_episode_steps=300)  # a parametric id: 2 balls
+    agents.make("tdmpc", env, preset="smoke").save(tmp_path / "a.pt")
+    back = agents.load(tmp_path / "a.pt")
+    assert back.obs_dim == env.observation_space.shape[0] and back._max_episode_steps == 300
+
+
+def test_load_without_env_says_what_to_pass_when_the_env_cannot_be_made(tmp_path) -> None:
+    env = gym.make(ENV)
+    agents.make("tdmpc", env, preset="smoke").save(tmp_path / "a.pt")
+    ckpt = torch.load(tmp_path / "a.pt", weights_only=True)
+    cases = {
+        "unregistered": ({"env": {**ckpt["env"], "id": "Nowhere/Task-v0"}},
+                         "built for env 'Nowhere/Task-v0', which is not registered in this process; import"),
+        "no spec": ({"env": {"id": None, "kwargs": None, "max_episode_steps": None}, "env_id": None},
+                    "built for an env without a registered id"),
+        "kwargs not saved": ({"env": {**ckpt["env"], "kwargs": None}}, "gym.make arguments of its env"),
+        "bad kwargs": ({"env": {**ckpt["env"], "kwargs": {"no_such_argument": 1}}}, "cannot make its env"),
+    }
+    for name, (entries, message) in cases.items():
+        path = tmp_path / f"{name.replace(' ', '_')}.pt"
+        torch.save({**ckpt, **entries}, path)
+        with pytest.raises(CheckpointError, match=message) as err:
+            agents.load(path)
+        text = str(err.value)
+        assert "\n" not in text and text.startswith(f"{path}: ") and text.endswith("agents.load(path, env)"), name
+        assert agents.load(path, env).env_steps == 0  # with an env given, the saved one is not needed
+    # A checkpoint from before the env entry was added falls back to its env id.
+    old = tmp_path / "old.pt"
+    torch.save({k: v for k, v in ckpt.items() if k != "env"}, old)
+    assert agents.load(old).env_spec_id == ENV
+
+
+def test_load_onto_another_device_and_refuse_an_unknown_one(tmp_path) -> None:
+    env = gym.make(ENV)
+    agents.make("tdmpc", env, preset="smoke").save(tmp_path / "a.pt")
+    assert agents.load(tmp_path / "a.pt", device="cpu").config.device == "cpu"
+    with pytest.raises(CheckpointError, match="device must be 'cpu' or 'cuda"):
+        agents.load(tmp_path / "a.pt", env, device="tpu")
+    if torch.cuda.is_available():
+        agent = agents.load(tmp_path / "a.pt", device="cuda")
+        assert agent.config.device == "cuda" and next(agent.model.parameters()).is_cuda
+        assert len(agent.evaluate(env, 1, seed=0)) == 1
+
+
+def test_make_defaults_to_the_documented_preset() -> None:
+    assert agents.DEFAULT_PRESET == "cpu" and agents.DEFAULT_PRESET in agents.PRESETS
+    assert agents.make("tdmpc", gym.make(ENV)).config.preset == agents.DEFAULT_PRESET

@@ -1,31 +1,116 @@
-"""Process-wide CPU settings every agent applies (agents.runtime)."""
+"""The CPU settings of a training process are an explicit opt-in (agents.runtime), never a side effect of
+building, running, saving or loading an agent. Each check runs in a fresh interpreter: the settings are
+process-wide, and numpy caches what it computes from them (``np.finfo``)."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import pytest
-import torch
 
 from agents import runtime
 
+ROOT = Path(__file__).resolve().parents[2]
 
-def test_configure_flushes_denormals_and_sets_threads() -> None:
-    old = torch.get_num_threads()
-    try:
-        runtime.configure(1)
-        assert torch.get_num_threads() == 1
-        if not torch.set_flush_denormal(True):
-            pytest.skip("this CPU cannot flush denormals")
-        tiny = torch.tensor([1e-39], dtype=torch.float32)  # below float32's normal range
-        assert (tiny * 2.0).item() == 0.0
-        runtime.configure(0)  # 0 leaves the thread count alone
-        assert torch.get_num_threads() == 1
-    finally:
-        torch.set_num_threads(old)
+# What a process's settings look like from outside torch: numpy's denormals, torch's thread count, and
+# whether a 64 MiB numpy array is served by mmap (glibc's default) or from the heap (freed memory kept).
+_PROBE = textwrap.dedent("""
+    import ctypes, json, numpy as np, torch
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                   "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+    def probe():
+        libc = ctypes.CDLL(None)
+        libc.mallinfo2.restype = MallInfo2
+        before = libc.mallinfo2().hblkhd
+        big = np.ones(8 * 2**20)  # 64 MiB
+        mmapped = libc.mallinfo2().hblkhd - before >= big.nbytes
+        del big
+        return {"threads": torch.get_num_threads(), "denormal": float((np.array([1e-310]) * 1)[0]),
+                "smallest_subnormal": float(np.finfo(np.float64).smallest_subnormal), "mmapped": bool(mmapped)}
+""")
 
 
-def test_keep_freed_memory_is_idempotent_and_can_be_switched_off(monkeypatch) -> None:
-    first = runtime.keep_freed_memory()
-    assert runtime.keep_freed_memory() is first  # applied once per process
-    monkeypatch.setattr(runtime, "_state", {"done": False, "active": False})
-    monkeypatch.setenv("GMDP_KEEP_FREED_MEMORY", "0")
-    assert runtime.keep_freed_memory() is False
+def _run(body: str) -> tuple[dict, str, str]:
+    """Run ``_PROBE`` + ``body`` (which prints one JSON line last) in a fresh interpreter."""
+    r = subprocess.run([sys.executable, "-c", _PROBE + textwrap.dedent(body)], capture_output=True, text=True,
+                       cwd=ROOT, env={"PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"},
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    *out, last = r.stdout.splitlines()
+    return json.loads(last), "\n".join(out), r.stderr
+
+
+def _has_mallinfo2() -> bool:
+    import ctypes
+
+    return hasattr(ctypes.CDLL(None), "mallinfo2")
+
+
+needs_glibc = pytest.mark.skipif(not _has_mallinfo2(), reason="needs glibc >= 2.33 (mallinfo2)")
+
+
+@needs_glibc
+def test_building_running_saving_and_loading_an_agent_changes_no_process_setting(tmp_path: Path) -> None:
+    got, out, err = _run(f"""
+        torch.set_num_threads(3)  # anything but torch's default and the presets' old 1
+        import gymnasium as gym, gmdp_envs, agents
+        env = gym.make("GMDP/PointMass2D-v0")
+        agent = agents.make("eq-tdmpc", env, preset="cpu", seed_steps=2, seed_updates=1)
+        agent.learn(env, 40)  # random steps, the seeding update, then planning and updates
+        agent.act(env.reset(seed=0)[0])
+        agent.save({str(tmp_path / 'a.pt')!r})
+        agents.load({str(tmp_path / 'a.pt')!r}, env)
+        agents.make("sac", env, preset="smoke").learn(env, 10)
+        print(json.dumps(probe()))
+    """)
+    assert got["threads"] == 3
+    assert got["denormal"] > 0 and got["smallest_subnormal"] > 0  # numpy's float64 denormals untouched
+    assert got["mmapped"]  # glibc's allocator left alone
+    assert out == "" and err == ""  # nothing printed, no warning
+
+
+@needs_glibc
+def test_configure_applies_every_setting_and_reports_it() -> None:
+    """The control of the test above: the same probe sees each setting once ``configure`` applies it."""
+    got, _, _ = _run("""
+        from agents import runtime
+        applied = runtime.configure(threads=2)
+        print(json.dumps({**probe(), "settings": applied, "now": runtime.settings()}))
+    """)
+    assert got["threads"] == 2 and got["denormal"] == 0.0 and got["smallest_subnormal"] == 0.0
+    assert not got["mmapped"]
+    assert got["settings"] == got["now"] == {"threads": 2, "flush_denormal": True, "keep_freed_memory": True}
+
+
+def test_configure_parts_can_be_left_out() -> None:
+    got, _, _ = _run("""
+        from agents import runtime
+        default = torch.get_num_threads()
+        s = runtime.configure(flush_denormal=False, keep_memory=False)
+        print(json.dumps({"settings": s, "default": default}))
+    """)
+    assert got["settings"] == {"threads": got["default"], "flush_denormal": False, "keep_freed_memory": False}
+
+
+@needs_glibc
+def test_keep_freed_memory_can_be_switched_off_by_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    r = subprocess.run([sys.executable, "-c", _PROBE + textwrap.dedent("""
+        from agents import runtime
+        print(json.dumps({**probe(), "settings": runtime.configure(threads=1)}))
+    """)], capture_output=True, text=True, cwd=ROOT, timeout=300,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "GMDP_KEEP_FREED_MEMORY": "0"})
+    got = json.loads(r.stdout.splitlines()[-1])
+    assert got["mmapped"] and got["settings"]["keep_freed_memory"] is False
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
+def test_configure_refuses_bad_thread_counts_before_changing_anything(bad) -> None:
+    with pytest.raises(ValueError, match="threads must be a positive int or None"):
+        runtime.configure(threads=bad)
