@@ -6,7 +6,8 @@
     gmdp-bench plot runs --out runs/plots
     gmdp-bench report runs
 
-Exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (nothing written).
+Exit codes: 0 success, 1 some run failed or its folder is damaged (the others finished), 2 bad input
+(nothing written).
 """
 
 from __future__ import annotations
@@ -172,18 +173,29 @@ def cmd_list() -> int:
     return EXIT_OK
 
 
-def _check_existing(specs: list, out: Path) -> None:
-    """An existing run keeps its eval protocol: a sweep asking for another one is refused up front."""
-    from benchmarks.store import RunFiles
+def _check_existing(specs: list, out: Path) -> dict[str, str]:
+    """An existing run keeps its eval protocol: a sweep asking for another one is refused up front.
 
+    Returns the runs whose folders cannot be read (run id -> the one-line reason): they are left alone.
+    """
+    from benchmarks.store import DamagedRun, RunFiles
+
+    damaged: dict[str, str] = {}
     for sp in specs:
-        meta = RunFiles(out / sp.run_id).read_meta()
+        files = RunFiles(out / sp.run_id)
+        try:
+            files.check()
+        except DamagedRun as e:
+            damaged[sp.run_id] = str(e)
+            continue
+        meta = files.read_meta()
         if not meta:
             continue
         for key in ("eval_every", "eval_episodes", "probe_states"):
             if meta.get(key) is not None and meta[key] != getattr(sp, key):
                 raise SpecError(f"run {sp.run_id} in {out} was started with {key.replace('_', '-')} "
                                 f"{meta[key]}, not {getattr(sp, key)}; use another --out or the same value")
+    return damaged
 
 
 def cmd_run(a: argparse.Namespace) -> int:
@@ -198,20 +210,26 @@ def cmd_run(a: argparse.Namespace) -> int:
         threads = a.threads
         specs = spec.build_sweep(a.algos, a.envs, a.seeds, a.seed_list, a.preset, a.steps, a.eval_every,
                                  a.eval_episodes, a.sets, threads, a.probe_states)
-        _check_existing(specs, out)
+        damaged = _check_existing(specs, out)
     except SpecError as e:
         return _fail(str(e))
     show = {"auto": None, "always": True, "never": False}[a.progress]
-    results = run_sweep(specs, out, launcher=a.launcher, workers=a.workers, address=a.address,
-                        show_progress=show)
+    results = [{"run_id": rid, "status": "damaged", "error": why, "env_steps": None}
+               for rid, why in damaged.items()]
+    results += run_sweep([sp for sp in specs if sp.run_id not in damaged], out, launcher=a.launcher,
+                         workers=a.workers, address=a.address, show_progress=show)
     counts: dict[str, int] = {}
     for r in results:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     summary = ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
     print(f"sweep: {len(results)} runs: {summary}  ->  {out}")
-    bad = [r for r in results if r["status"] == "failed"]
+    bad = [r for r in results if r["status"] in ("failed", "damaged")]
     for r in bad:
-        print(f"  FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+        if r["status"] == "failed":
+            print(f"  FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+        else:
+            print(f"  DAMAGED {r['run_id']}: {r['error']}; left alone (move the folder away to rerun the run "
+                  "from scratch)", file=sys.stderr)
     for r in results:
         if r["status"] == "locked":
             print(f"  skipped {r['run_id']}: another process is running it", file=sys.stderr)
@@ -239,6 +257,9 @@ def cmd_status(a: argparse.Namespace) -> int:
         return EXIT_OK
     width = max(len(r) for r in runs["run_id"])
     for r in runs.itertuples(index=False):
+        if r.status == "damaged":  # its files cannot be read: the reason instead of the numbers
+            print(f"{r.run_id:{width}s}  damaged  {r.error}")
+            continue
         files = RunFiles(Path(r.path))
         meta = files.read_meta() or {}
         last = meta.get("last_eval")

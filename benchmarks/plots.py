@@ -1,7 +1,9 @@
 """rliable figures of a results store: aggregates, sample-efficiency curves, profiles, P(improvement).
 
-Scores are returns / 1000 (the suite's maximum return). A run's score at an eval step is the mean over
-that step's eval episodes. rliable 1.2 ignores ``random_state``, so the global NumPy RNG is seeded right
+Scores are returns over the maximum return each env declares (GMDP tasks: return / 1000), or raw returns
+where an env declares none (:mod:`benchmarks.scores`; the axis labels say which). Aggregates over envs
+compare like with like: raw-return envs are left out of them when normalized ones are there. A run's score
+at an eval step is the mean over that step's eval episodes. rliable 1.2 ignores ``random_state``, so the global NumPy RNG is seeded right
 before every bootstrap call: a fixed ``seed`` gives identical CIs. rliable draws no legends; we add them.
 """
 
@@ -16,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from agents.caller import stacklevel_outside
+from benchmarks.scores import RAW
 
 METRIC_NAMES = ("IQM", "Mean", "Median", "Optimality Gap")
 DEFAULT_REPS = 2000
@@ -56,6 +59,11 @@ def final_score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[
     if dropped:
         warnings.warn(f"envs not run by every algorithm are left out of the aggregates: {dropped}",
                       stacklevel=stacklevel_outside(_PACKAGE_DIR))
+    raw = sorted(set(envs) & _raw_envs(df))
+    if raw and len(raw) < len(envs):
+        warnings.warn(f"envs scored by raw returns (they declare no maximum) are left out of the aggregates "
+                      f"over normalized ones: {raw}", stacklevel=stacklevel_outside(_PACKAGE_DIR))
+        envs = [e for e in envs if e not in raw]
     out: dict[str, np.ndarray] = {}
     for lb in labels:
         cols = []
@@ -67,6 +75,22 @@ def final_score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[
         n = min(len(c) for c in cols)
         out[lb] = np.stack([c[:n] for c in cols], axis=1)
     return out, envs
+
+
+def _raw_envs(df: pd.DataFrame) -> set[str]:
+    """The envs of ``df`` scored by raw returns (none in a frame without a ``score_unit`` column)."""
+    if "score_unit" not in df:
+        return set()
+    return set(df.loc[df["score_unit"] == RAW, "env"])
+
+
+def score_label(df: pd.DataFrame, envs: Sequence[str] | None = None) -> str:
+    """Axis label (lower case) of the scores of ``envs`` (default: all) in the long frame ``df``."""
+    units = set(df.loc[df["env"].isin(envs) if envs is not None else slice(None), "score_unit"]) \
+        if "score_unit" in df else set()
+    if units == {RAW}:
+        return "raw return (the env declares no maximum)"
+    return f"normalized score ({units.pop() if len(units) == 1 else 'return / max return'})"
 
 
 def _seeded(seed: int) -> None:
@@ -114,8 +138,11 @@ def profile_estimates(df: pd.DataFrame, taus: np.ndarray | None = None, reps: in
     """Score-distribution performance profiles of final scores: taus (n,), profile (n,), CIs (2, n)."""
     from rliable import library as rly
 
-    mats, _ = final_score_matrices(df)
-    taus = np.linspace(0.0, 1.0, 41) if taus is None else np.asarray(taus, dtype=float)
+    mats, envs = final_score_matrices(df)
+    if taus is None:  # normalized scores lie in [0, 1]; raw returns up to their largest final value
+        top = 1.0 if not set(envs) & _raw_envs(df) else max(float(m.max()) for m in mats.values())
+        taus = np.linspace(0.0, top, 41)
+    taus = np.asarray(taus, dtype=float)
     _seeded(seed)
     profiles, cis = rly.create_performance_profile(mats, taus, reps=reps)
     return taus, profiles, cis
@@ -201,8 +228,9 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
 
     point, interval = aggregate_estimates(df, reps, seed)
     labels = sorted(point)
+    aggregated = final_score_matrices(df)[1]
     fig, _ = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
-                                                colors=colors, xlabel="Normalized score (return / 1000)",
+                                                colors=colors, xlabel=score_label(df, aggregated).capitalize(),
                                                 subfigure_width=3.6,
                                                 # at least ~2 in tall, so the x label clears the ticks
                                                 row_height=max(0.5, 2.0 / len(labels)),
@@ -218,7 +246,7 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
         for lb, (steps, pt, ci) in curves.items():
             plot_utils.plot_sample_efficiency_curve(steps, {lb: pt}, {lb: ci}, algorithms=[lb],
                                                     colors=colors, ax=ax, xlabel="Environment steps",
-                                                    ylabel="IQM normalized score", labelsize="large",
+                                                    ylabel=f"IQM {score_label(df, [env])}", labelsize="large",
                                                     ticklabelsize="large")
         ax.set_title(env)
         ax.legend(loc="best", fontsize="medium")
@@ -228,7 +256,7 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     taus, profiles, cis = profile_estimates(df, reps=reps, seed=seed)
     fig, ax = plt.subplots(figsize=(7, 5))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, colors=colors, ax=ax,
-                                         xlabel=r"Normalized score $\tau$",
+                                         xlabel=score_label(df, aggregated).capitalize() + r" $\tau$",
                                          ylabel=r"Fraction of runs with score $> \tau$",
                                          labelsize="large", ticklabelsize="large")
     ax.legend(loc="best", fontsize="medium")

@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 
 from benchmarks.plots import DEFAULT_REPS, _seeded, per_run_scores
-from benchmarks.store import load, load_runs
+from benchmarks.scores import score_unit
+from benchmarks.store import DAMAGED, load, load_runs
 
 THRESHOLD = 0.8  # "steps to 80% of the best final score"
 
@@ -84,12 +85,15 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
 
 def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0) -> str:
     """The markdown report of the store at ``root``."""
-    runs = load_runs(root)
-    if not len(runs):
+    all_runs = load_runs(root)
+    if not len(all_runs):
         raise ValueError(f"no runs found in {root}")
+    runs = all_runs[all_runs["status"] != DAMAGED]
     df = load(root)
     lines = [f"# gmdp-bench report: {Path(root)}", "",
-             "Score = return / 1000, mean over the final evaluation's episodes, then over seeds; 95% CI by "
+             "Score = return over the maximum return the env declares (GMDP tasks: return / 1000; an env that "
+             "declares none: its raw return, as its section says), mean over the final evaluation's episodes, "
+             "then over seeds; 95% CI by "
              f"stratified bootstrap over seeds (rliable, {reps} reps, seed {seed}). IQM over seeds. "
              f"Steps to {THRESHOLD:.0%}: first eval step where the seed-mean score reaches {THRESHOLD:.0%} "
              "of the best final score in that env. Wall time and steps/s are per run (mean over seeds). "
@@ -98,7 +102,8 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
              ""]
     for env in sorted(runs["env"].dropna().unique()):
         t = env_table(df, runs, env, reps, seed)
-        lines += [f"## {env}", "",
+        unit = score_unit(next(iter(runs.loc[runs["env"] == env, "max_return"].dropna()), None))
+        lines += [f"## {env}", "", f"Score: {unit}.", "",
                   "| algorithm | runs (done/failed) | final step | score [95% CI] | IQM | steps to 80% "
                   "| wall time | steps/s | params | equivariance mean / max (group) |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
@@ -117,5 +122,10 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
     if len(failed):
         lines += ["## Failed runs", ""]
         lines += [f"- `{r.run_id}`: {r.error}" for r in failed.itertuples(index=False)]
+        lines.append("")
+    damaged = all_runs[all_runs["status"] == DAMAGED]
+    if len(damaged):
+        lines += ["## Damaged runs (left out)", ""]
+        lines += [f"- `{r.run_id}`: {r.error}" for r in damaged.itertuples(index=False)]
         lines.append("")
     return "\n".join(lines)

@@ -25,6 +25,7 @@ import errno
 import fcntl
 import hashlib
 import json
+import logging
 import math
 import os
 import tempfile
@@ -33,6 +34,8 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 import pandas as pd
+
+logger = logging.getLogger(__name__)
 
 RUN_JSON = "run.json"
 EVAL_CSV = "eval.csv"
@@ -482,10 +485,13 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
 
     runs = load_runs(root)
     frames = []
-    for r in runs[runs["status"] != DAMAGED].itertuples(index=False):
+    for r in runs.itertuples(index=False):
         try:
+            if r.status == DAMAGED:
+                raise DamagedRun(r.error)
             ev = RunFiles(Path(r.path)).read_eval()
-        except DamagedRun:  # damaged since load_runs read it: left out like the others
+        except DamagedRun as e:  # (or damaged since load_runs read it)
+            logger.warning("run %s is damaged and left out: %s", r.run_id, e)
             continue
         if not len(ev):
             continue

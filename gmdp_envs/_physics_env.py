@@ -51,6 +51,9 @@ class DMControlTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    #: Bounds of one step's reward (dm_control's rewards lie in [0, 1]): with the 1000-step limit, returns
+    #: lie in [0, 1000], and gmdp-bench scores them as return / 1000.
+    reward_range = (0.0, 1.0)
 
     def __init__(
         self,

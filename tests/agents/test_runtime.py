@@ -56,18 +56,35 @@ def _has_mallinfo2() -> bool:
 needs_glibc = pytest.mark.skipif(not _has_mallinfo2(), reason="needs glibc >= 2.33 (mallinfo2)")
 
 
+# What each agent does in a process of its own: build (the acceptance's eq-tdmpc call), run (random steps,
+# the seeding update, then planning and updates), act, save, and load with and without an env.
+_AGENT_RUNS = {
+    "eq-tdmpc": """
+        env = gym.make("GMDP/PointMass2D-v0")
+        agent = agents.make("eq-tdmpc", env, preset="cpu", seed_steps=2, seed_updates=1)
+        agent.learn(env, 40)
+        agent.act(env.reset(seed=0)[0])
+    """,
+    "sac": """
+        env = gym.make("GMDP/PointMass2D-v0")
+        agent = agents.make("sac", env, preset="smoke", learning_starts=5)
+        agent.learn(env, 20)
+        agent.act(env.reset(seed=0)[0])
+    """,
+}
+
+
 @needs_glibc
-def test_building_running_saving_and_loading_an_agent_changes_no_process_setting(tmp_path: Path) -> None:
+@pytest.mark.parametrize("algo", sorted(_AGENT_RUNS))
+def test_building_running_saving_and_loading_an_agent_changes_no_process_setting(tmp_path: Path, algo) -> None:
+    path = str(tmp_path / "a.pt")
     got, out, err = _run(f"""
         torch.set_num_threads(3)  # anything but torch's default and the presets' old 1
         import gymnasium as gym, gmdp_envs, agents
-        env = gym.make("GMDP/PointMass2D-v0")
-        agent = agents.make("eq-tdmpc", env, preset="cpu", seed_steps=2, seed_updates=1)
-        agent.learn(env, 40)  # random steps, the seeding update, then planning and updates
-        agent.act(env.reset(seed=0)[0])
-        agent.save({str(tmp_path / 'a.pt')!r})
-        agents.load({str(tmp_path / 'a.pt')!r}, env)
-        agents.make("sac", env, preset="smoke").learn(env, 10)
+        {textwrap.indent(textwrap.dedent(_AGENT_RUNS[algo]), "        ").strip()}
+        agent.save({path!r})
+        agents.load({path!r}, env)
+        agents.load({path!r})
         print(json.dumps(probe()))
     """)
     assert got["threads"] == 3

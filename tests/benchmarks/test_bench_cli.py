@@ -100,6 +100,12 @@ def test_defaults_and_seed_list() -> None:
     runs = spec.build_sweep("tdmpc", ENV3D, None, "3,7", "smoke")
     assert [r.seed for r in runs] == [3, 7]
     assert runs[0].steps == spec.DEFAULT_STEPS["smoke"] and runs[0].eval_every == runs[0].steps // 10
+    # The one default preset: agents.make's, the CLI's and build_sweep's.
+    import agents
+    from benchmarks.cli import build_parser
+
+    args = build_parser().parse_args(["run", "--algos", "tdmpc", "--envs", ENV3D, "--out", "x"])
+    assert args.preset == agents.DEFAULT_PRESET == spec.build_sweep("tdmpc", ENV3D)[0].preset
 
 
 def test_eq_group_parsed_into_label() -> None:
@@ -148,3 +154,42 @@ def test_status_plot_report_on_missing_dir(tmp_path: Path, capsys: pytest.Captur
         assert main([cmd, str(tmp_path / "none")]) == 2
         assert "no results directory" in capsys.readouterr().err
     assert not (tmp_path / "none").exists()
+
+
+def test_status_plot_report_name_a_damaged_run_in_one_line_and_go_on(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                                     caplog: pytest.LogCaptureFixture) -> None:
+    from benchmarks.store import RunFiles
+
+    for algo, group in (("tdmpc", None), ("eq-tdmpc", "O")):
+        for seed in (0, 1, 2):
+            f = RunFiles(tmp_path / f"{algo}_{seed}")
+            f.dir.mkdir()
+            f.write_meta({"algo": algo, "group": group, "env": ENV3D, "seed": seed, "preset": "smoke",
+                          "overrides": {}, "status": "done", "env_steps": 1000, "steps": 1000,
+                          "max_return": 1000.0})
+            f.put_eval(500, [100.0 + seed], wall_time=0.0)
+            f.put_eval(1000, [200.0 + 10 * seed], wall_time=0.0)
+    (tmp_path / "tdmpc_2" / "run.json").write_text('{"algo": "tdm')  # cut off mid-write by a bad copy
+    damaged = f"{tmp_path / 'tdmpc_2' / 'run.json'}: damaged (JSONDecodeError"
+
+    assert main(["status", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    (line,) = [ln for ln in out.splitlines() if ln.startswith("tdmpc_2 ")]
+    assert " damaged " in line and damaged in line
+    assert out.count(" done ") == 5 and "total: 1 damaged, 5 done" in out
+
+    # report in a process of its own: what a user sees on stderr
+    r = subprocess.run([sys.executable, "-m", "benchmarks.cli", "report", str(tmp_path), "--reps", "50"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300,
+                       env={**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| tdmpc | 2 (2/0) |" in r.stdout and "| eq-tdmpc-O | 3 (3/0) |" in r.stdout
+    assert "## Damaged runs (left out)" in r.stdout and damaged in r.stdout
+    assert "Score: return / 1000." in r.stdout
+    (warning,) = [ln for ln in r.stderr.splitlines() if "damaged" in ln]
+    assert warning.startswith("run tdmpc_2 is damaged and left out: ") and damaged in warning
+
+    with caplog.at_level("WARNING", logger="benchmarks"):
+        assert main(["plot", str(tmp_path), "--out", str(tmp_path / "plots"), "--reps", "50"]) == 0
+    assert [rec.getMessage() for rec in caplog.records if "damaged" in rec.getMessage()] == [warning]
+    assert (tmp_path / "plots" / "aggregate.png").stat().st_size > 1000

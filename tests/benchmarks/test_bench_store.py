@@ -36,7 +36,9 @@ def test_round_trip_long_format(tmp_path: Path) -> None:
     df = store.load(tmp_path)
     assert len(df) == 8
     assert {"algo", "env", "seed", "preset", "env_step", "episode", "return", "score", "label"} <= set(df)
+    # scored by the maximum return the env declares: GMDP tasks, return / 1000
     assert df["score"].tolist() == pytest.approx((df["return"] / 1000).tolist())
+    assert set(df["score_unit"]) == {"return / 1000"}
     r = df[(df.seed == 1) & (df.env_step == 500) & (df.episode == 0)]
     assert r["return"].item() == 101.0
     runs = store.load_runs(tmp_path)
@@ -197,3 +199,65 @@ def test_probe_columns_round_trip_and_old_runs_still_load(tmp_path: Path) -> Non
     assert df["equivariance_mean"].dtype == "float64"
     new.put_eval(500, [1.5, 2.5], wall_time=0.0, probe=probe)  # still idempotent by step
     assert new.read_eval()["env_step"].tolist() == [500, 500, 1000, 1000]
+
+
+def _healthy_run(root: Path, name: str, seed: int = 0, **meta) -> RunFiles:
+    f = RunFiles(root / name)
+    f.dir.mkdir()
+    f.write_meta({**_meta(name, seed=seed), **meta})
+    f.put_eval(1000, [300.0, 400.0], wall_time=1.0)
+    f.put_train([{"env_step": 500, "value_loss": 0.1}, {"env_step": 1000, "value_loss": 0.2}], after_step=0)
+    return f
+
+
+DAMAGE = {  # file -> (what is written into it, what the one-line error says)
+    "run.json": [(b'{"run_id": "r", "status": "do', "JSONDecodeError"), (b"\xff\xfe\x00", "UnicodeDecodeError"),
+                 (b"[1, 2]", "holds a JSON list, not an object")],
+    "eval.csv": [(b"env_step,episode,return,wall_time\n1000,0,300.0,1.0\n1000,1", "missing or non-numeric"),
+                 (b"\x00\x9f\xffgarbage\n\x01,\x02\n", "damaged ("),
+                 (b"step,ep,ret\n1,2,3\n", "no 'env_step' column"),
+                 (b'env_step,episode,return\n1000,0,"a"\n1000,1,"b"\n', "'return' holds missing or non-numeric")],
+    "train.csv": [(b"env_step,value_loss\n500,0.1\nfive hundred,0.2\n", "'env_step' holds missing or non-numeric")],
+}
+
+
+@pytest.mark.parametrize("name,content,message", [(n, c, m) for n, cases in DAMAGE.items() for c, m in cases])
+def test_a_damaged_file_is_one_line_naming_it(tmp_path: Path, name: str, content: bytes, message: str) -> None:
+    f = _healthy_run(tmp_path, "r")
+    f.check()  # the control: the same folder before the damage reads fine
+    (f.dir / name).write_bytes(content)
+    with pytest.raises(store.DamagedRun) as err:
+        f.check()
+    text = str(err.value)
+    assert text.startswith(f"{f.dir / name}: damaged (") and message in text and "\n" not in text, text
+
+
+def test_damaged_run_folders_are_reported_and_the_others_load(tmp_path: Path, caplog) -> None:
+    for seed in range(3):
+        _healthy_run(tmp_path, f"r{seed}", seed=seed)
+    (tmp_path / "r0" / "run.json").write_text('{"status": ')
+    (tmp_path / "r1" / "eval.csv").write_bytes(b"\x00\xff\xfe")
+    runs = store.load_runs(tmp_path).set_index("run_id")
+    assert runs["status"].to_dict() == {"r0": "damaged", "r1": "damaged", "r2": "done"}
+    assert "r0/run.json: damaged (JSONDecodeError" in runs.loc["r0", "error"]
+    assert "r1/eval.csv: damaged (" in runs.loc["r1", "error"]
+    assert runs.loc["r1", "algo"] == "tdmpc" and pd.isna(runs.loc["r1", "label"])  # readable meta, no label
+    assert runs.loc["r2", "label"] == "tdmpc"
+    with caplog.at_level("WARNING", logger="benchmarks.store"):
+        df = store.load(tmp_path)
+    assert set(df["run_id"]) == {"r2"} and len(df) == 2
+    assert sorted(r.getMessage().split(" is damaged")[0] for r in caplog.records) == ["run r0", "run r1"]
+
+
+def test_scores_use_the_maximum_return_the_run_recorded(tmp_path: Path) -> None:
+    cases = {"gmdp": {"max_return": 1000.0}, "half": {"max_return": 500.0}, "raw": {"max_return": None},
+             # from before run.json held it: what the env declares now (GMDP: 1000), else raw returns
+             "old-gmdp": {}, "old-other": {"env": "NoSuchModule:Gone-v0"}}
+    for i, (name, meta) in enumerate(cases.items()):
+        _healthy_run(tmp_path, name, seed=i, **meta)
+    df = store.load(tmp_path).drop_duplicates("run_id").set_index("run_id")
+    assert df.loc["gmdp", "score"] == df.loc["old-gmdp", "score"] == 0.3
+    assert df.loc["half", "score"] == 0.6 and df.loc["half", "score_unit"] == "return / 500"
+    assert df.loc["raw", "score"] == df.loc["old-other", "score"] == 300.0
+    assert df["score_unit"].to_dict() == {"gmdp": "return / 1000", "half": "return / 500", "raw": "raw return",
+                                          "old-gmdp": "return / 1000", "old-other": "raw return"}

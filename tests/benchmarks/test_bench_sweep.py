@@ -73,6 +73,10 @@ def test_sweep_store_contents(sweep: Path) -> None:
     assert set(df.groupby("label")["equivariance_group"].unique().map(tuple)) == {("O",), ("I",)}
     assert df.loc[df["label"] == "eq-tdmpc-O", "equivariance_max"].max() < 1e-4
     assert meta["timings"]["probe_s"] > 0 and meta["probe_states"] == 4
+    # Trained under the settings --threads asked for (agents.runtime, applied by the worker), scored by the
+    # maximum return the env declares.
+    assert meta["runtime"] == {"threads": 1, "flush_denormal": True, "keep_freed_memory": True}
+    assert meta["max_return"] == 1000.0
     train = RunFiles(Path(runs["path"][0])).read_train()
     assert train["env_step"].is_monotonic_increasing and train["env_step"].max() == 600
     assert {"consistency_loss", "steps_per_s"} <= set(train)
@@ -177,6 +181,59 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
     cols = ["env_step", "consistency_loss"]
     pd.testing.assert_frame_equal(pd.read_csv(killed / ref_run.name / "train.csv")[cols],
                                   pd.read_csv(ref_run / "train.csv")[cols])
+
+
+def test_threads_flag_is_the_thread_count_a_run_trains_with(tmp_path: Path) -> None:
+    """--threads 2 with a preset that once set one thread itself: the run trains with 2 torch threads."""
+    for preset in ("smoke", "cpu"):
+        r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", preset,
+                  "--steps", "100", "--eval-every", "100", "--eval-episodes", "1", "--threads", "2",
+                  "--probe-states", "0", "--progress", "never")
+        assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
+    for run in tmp_path.iterdir():
+        meta = json.loads((run / "run.json").read_text())
+        assert meta["runtime"]["threads"] == 2 and "num_threads" not in meta["config"], run.name
+
+
+@pytest.mark.slow
+def test_damaged_folders_and_checkpoints_do_not_stop_the_sweep(sweep: Path, tmp_path: Path) -> None:
+    """Four runs copied from the module's sweep and extended to 900 steps: a damaged last checkpoint falls
+    back to the previous one (same curve), a damaged one with none before it says how to restart, a damaged
+    run.json is left alone, and the healthy run goes on; one line each."""
+    out = tmp_path / "copied"
+    shutil.copytree(sweep, out, ignore=shutil.ignore_patterns("plots", "report.md"))
+    runs = {(p.name.split("__")[0], p.name.split("__")[2]): p for p in out.iterdir()}
+    fallback, restart, damaged, healthy = (runs[("tdmpc", "s0")], runs[("tdmpc", "s1")],
+                                           runs[("eq-tdmpc-O", "s0")], runs[("eq-tdmpc-O", "s1")])
+    reference = sweep / fallback.name
+    assert (fallback / "checkpoint.prev.pt").exists()  # the checkpoint at 300 is kept beside the one at 600
+    for run in (fallback, restart):
+        ckpt = run / "checkpoint.pt"
+        ckpt.write_bytes(ckpt.read_bytes()[:5000])  # truncated
+    (restart / "checkpoint.prev.pt").unlink()
+    (damaged / "run.json").write_text('{"run_id": "eq-td')
+    before = {p.name: p.read_bytes() for p in damaged.iterdir() if p.is_file()}
+
+    r = bench("run", "--algos", "eq-tdmpc:O,tdmpc", "--envs", ENV3D, "--seeds", "2", "--out", str(out), *TINY,
+              "--steps", "900")
+    assert r.returncode == 1 and "4 runs: 1 damaged, 2 done, 1 failed" in r.stdout, r.stdout + r.stderr[-3000:]
+    (line,) = [ln for ln in r.stderr.splitlines() if "DAMAGED" in ln]
+    assert damaged.name in line and f"{damaged / 'run.json'}: damaged (JSONDecodeError" in line
+    assert {p.name: p.read_bytes() for p in damaged.iterdir() if p.is_file()} == before  # left alone
+
+    meta = json.loads((fallback / "run.json").read_text())
+    assert meta["status"] == "done" and meta["history"][-1]["resumed_from"] == 300
+    assert "not a readable checkpoint" in meta["history"][-1]["checkpoint"]
+    assert "resumed from checkpoint.prev.pt" in meta["history"][-1]["checkpoint"]
+    assert (fallback / "checkpoint.damaged.pt").exists()
+    assert _eval_returns(fallback)[:2] == _eval_returns(reference) and _eval_returns(fallback)[2][0] == 900
+    assert f"{fallback.name}: {fallback / 'checkpoint.pt'}: not a readable checkpoint" in r.stderr
+
+    error = json.loads((restart / "run.json").read_text())["error"]["message"]
+    assert "\n" not in error and "there is no earlier checkpoint" in error
+    assert f"to restart the run from scratch, move {restart} away" in error
+    assert json.loads((healthy / "run.json").read_text())["env_steps"] == 900
+    assert bench("status", str(out)).stdout.count(" damaged ") == 1
 
 
 @pytest.fixture(scope="module")

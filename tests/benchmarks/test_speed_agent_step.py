@@ -4,7 +4,20 @@ from __future__ import annotations
 
 import re
 
+import pytest
+import torch
+
 from benchmarks.speed import agent_step
+
+
+@pytest.fixture(autouse=True)
+def _restore_cpu_settings():
+    """The benchmark applies agents.runtime.configure to the whole process: put torch's part back after it
+    (the allocator setting cannot be undone; it changes no result)."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(False)
 
 
 def test_agent_step_table_has_every_variant_and_ratio(capsys) -> None:
@@ -13,6 +26,8 @@ def test_agent_step_table_has_every_variant_and_ratio(capsys) -> None:
                             "--profile"])
     assert code == 0
     out = capsys.readouterr().out
+    # Measured under a gmdp-bench worker's CPU settings, and it says so.
+    assert "runtime settings {'threads': 1, 'flush_denormal': True, 'keep_freed_memory': True}" in out
     rows = [line for line in out.splitlines() if line.startswith("| smoke |")]
     assert [r.split("|")[2:5] for r in rows] == [[" tdmpc ", " - ", " - "], [" eq-tdmpc ", " D4 ", " escnn "],
                                                    [" eq-tdmpc ", " D4 ", " fourier "]]
