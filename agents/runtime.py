@@ -11,7 +11,7 @@ setting of a run), and so does the agent-step benchmark (``benchmarks.speed.agen
 Why denormals are flushed: late in an update, gradients of tiny magnitude (< 1.2e-38) reach MKL's GEMMs,
 which then run microcode assists and slow down many-fold. Flushing them to zero changes results only below
 float32's normal range, as on GPUs, but it reaches every float op of the process: afterwards
-``np.array([1e-310]) * 1 == 0`` and numpy reports the smallest subnormal as zero.
+``np.array([1e-310]) * 1 == 0``.
 
 Why the allocator: glibc's malloc serves large blocks with ``mmap`` and returns freed heap memory to the
 kernel, so every multi-megabyte activation of a training step is page-faulted in again, 4 KiB at a time.
@@ -75,11 +75,16 @@ def configure(threads: int | None = None, *, flush_denormal: bool = True, keep_m
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int or None (leave torch's default), got {threads!r}")
+    import numpy as np
     import torch
 
     if keep_memory:
         keep_freed_memory()
     if flush_denormal:
+        # NumPy measures (and caches) each float type's limits on first use and warns when the smallest
+        # subnormal reads as zero, which it does once denormals are flushed: measure them before.
+        for t in (np.float16, np.float32, np.float64, np.longdouble):
+            np.finfo(t)
         torch.set_flush_denormal(True)
     if threads is not None:
         torch.set_num_threads(threads)

@@ -117,8 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, metavar="DIR", help="results directory (created if needed)")
     r.add_argument("--workers", type=_positive_int, default=1, help="parallel runs (local launcher; default 1)")
     r.add_argument("--threads", type=_positive_int, default=1,
-                   help="torch threads per run, also its Ray num_cpus (default 1: small networks gain little "
-                        "from more, and oversubscribed cores slow torch down 10x; use --workers for throughput)")
+                   help="torch threads per run (the one thread setting: presets set none), also its Ray "
+                        "num_cpus (default 1: small networks gain little from more, and oversubscribed cores "
+                        "slow torch down 10x; use --workers for throughput)")
     r.add_argument("--launcher", choices=("local", "ray"), default="local", help="default local")
     r.add_argument("--address", help="Ray cluster address (host:port or auto); default: start a local one")
     r.add_argument("--progress", choices=("auto", "always", "never"), default="auto",

@@ -61,7 +61,7 @@ class RunSpec:
     steps: int = 2_000
     eval_every: int = 200
     eval_episodes: int = 1
-    threads: int = 1
+    threads: int = 1  # torch threads of the run's worker (agents.runtime.configure), also its Ray num_cpus
     probe_states: int = 4  # states of each evaluation the equivariance probe uses (0: no probe)
 
     @property

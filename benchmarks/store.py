@@ -2,7 +2,8 @@
 
 Layout of a sweep directory::
 
-    DIR/<run id>/run.json        resolved config, versions, git commit, host, status, timings, env spec
+    DIR/<run id>/run.json        resolved config, versions, git commit, host, runtime settings, status,
+                                 timings, env spec, the env's maximum return (scores: benchmarks.scores)
     DIR/<run id>/eval.csv        env_step, episode, return, wall_time (one row per evaluation episode), and
                                  the equivariance probe of the evaluation (runs from before it lack them)
     DIR/<run id>/train.csv       the agent's log dicts (one row per dict)

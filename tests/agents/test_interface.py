@@ -137,3 +137,14 @@ def test_load_onto_another_device_and_refuse_an_unknown_one(tmp_path) -> None:
 def test_make_defaults_to_the_documented_preset() -> None:
     assert agents.DEFAULT_PRESET == "cpu" and agents.DEFAULT_PRESET in agents.PRESETS
     assert agents.make("tdmpc", gym.make(ENV)).config.preset == agents.DEFAULT_PRESET
+
+
+def test_a_checkpoint_whose_config_sets_threads_still_loads(tmp_path) -> None:
+    """Configs saved before threads left the agent config (for agents.runtime) hold num_threads: ignored."""
+    env = gym.make(ENV)
+    agents.make("tdmpc", env, preset="smoke").save(tmp_path / "a.pt")
+    ckpt = torch.load(tmp_path / "a.pt", weights_only=True)
+    torch.save({**ckpt, "config": {**ckpt["config"], "num_threads": 1}}, tmp_path / "old.pt")
+    assert not hasattr(agents.load(tmp_path / "old.pt", env).config, "num_threads")
+    with pytest.raises(ValueError, match="unknown override 'num_threads'"):
+        agents.make("tdmpc", env, preset="smoke", num_threads=1)  # threads: agents.runtime.configure

@@ -101,9 +101,20 @@ def test_configure_applies_every_setting_and_reports_it() -> None:
         applied = runtime.configure(threads=2)
         print(json.dumps({**probe(), "settings": applied, "now": runtime.settings()}))
     """)
-    assert got["threads"] == 2 and got["denormal"] == 0.0 and got["smallest_subnormal"] == 0.0
-    assert not got["mmapped"]
+    assert got["threads"] == 2 and got["denormal"] == 0.0 and not got["mmapped"]
     assert got["settings"] == got["now"] == {"threads": 2, "flush_denormal": True, "keep_freed_memory": True}
+
+
+def test_configure_leaves_numpy_quiet() -> None:
+    # NumPy warns ("smallest subnormal ... is zero") when it first measures a float type after denormals
+    # are flushed; configure measures them before. Fresh processes, warnings as errors.
+    measure = "import numpy as np; [np.finfo(t) for t in (np.float16, np.float32, np.float64)]"
+    ours = f"from agents import runtime; runtime.configure(threads=1); {measure}"
+    bare = f"import torch; torch.set_flush_denormal(True); {measure}"
+    for code, fails in ((ours, False), (bare, True)):  # bare: the control, without measuring first
+        r = subprocess.run([sys.executable, "-W", "error::UserWarning", "-c", code], capture_output=True,
+                           text=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+        assert (r.returncode != 0) == fails and ("smallest subnormal" in r.stderr) == fails, r.stderr[-2000:]
 
 
 def test_configure_parts_can_be_left_out() -> None:

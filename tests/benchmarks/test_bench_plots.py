@@ -137,3 +137,27 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
         p.write_text("env_step,episode,return,wall_time\n2000,0,20.0,0.0\n")
     row = next(ln for ln in report.render(tmp_path, reps=50).splitlines() if ln.startswith("| tdmpc"))
     assert row.rstrip().endswith("| — |")
+
+
+def test_left_out_envs_warn_at_the_callers_line() -> None:
+    df = _frame(n_seeds=2)
+    df = df[~((df.label == "tdmpc") & (df.env == ENVS[1]))]  # B-v0 run by one algorithm only
+    with pytest.warns(UserWarning, match=r"left out of the aggregates: \['GMDP/B-v0'\]") as rec:
+        plots.aggregate_estimates(df, reps=50)  # final_score_matrices, two calls below this line
+    assert {w.filename for w in rec} == {__file__}
+
+
+def test_raw_return_envs_are_labelled_and_kept_out_of_normalized_aggregates(tmp_path: Path) -> None:
+    df = _frame(n_seeds=2).assign(score_unit="return / 1000")
+    raw = df["env"] == ENVS[1]
+    df.loc[raw, "score"] = df.loc[raw, "return"]  # B-v0 declares no maximum: raw returns
+    df.loc[raw, "score_unit"] = "raw return"
+    with pytest.warns(UserWarning, match=r"raw returns .* left out of the aggregates over normalized ones"):
+        mats, envs = plots.final_score_matrices(df)
+    assert envs == [ENVS[0]] and mats["tdmpc"].shape == (2, 1) and mats["tdmpc"].max() <= 1.0
+    assert plots.score_label(df, [ENVS[0]]) == "normalized score (return / 1000)"
+    assert plots.score_label(df, [ENVS[1]]) == "raw return (the env declares no maximum)"
+    only_raw = df[raw]
+    assert plots.final_score_matrices(only_raw)[1] == [ENVS[1]]  # alone, raw envs are aggregated
+    taus, _, _ = plots.profile_estimates(only_raw, reps=20)
+    assert taus[-1] == max(m.max() for m in plots.final_score_matrices(only_raw)[0].values()) > 1.0

@@ -184,15 +184,15 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
 
 
 def test_threads_flag_is_the_thread_count_a_run_trains_with(tmp_path: Path) -> None:
-    """--threads 2 with a preset that once set one thread itself: the run trains with 2 torch threads."""
-    for preset in ("smoke", "cpu"):
-        r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", preset,
-                  "--steps", "100", "--eval-every", "100", "--eval-episodes", "1", "--threads", "2",
-                  "--probe-states", "0", "--progress", "never")
-        assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
-    for run in tmp_path.iterdir():
-        meta = json.loads((run / "run.json").read_text())
-        assert meta["runtime"]["threads"] == 2 and "num_threads" not in meta["config"], run.name
+    """--threads 2 with a preset that once set one thread itself (smoke): the run trains with 2 torch threads."""
+    r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", "smoke",
+              "--steps", "100", "--eval-every", "100", "--eval-episodes", "1", "--threads", "2",
+              "--probe-states", "0", "--progress", "never")
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["runtime"] == {"threads": 2, "flush_denormal": True, "keep_freed_memory": True}
+    assert "num_threads" not in meta["config"]
 
 
 @pytest.mark.slow
@@ -233,7 +233,8 @@ def test_damaged_folders_and_checkpoints_do_not_stop_the_sweep(sweep: Path, tmp_
     assert "\n" not in error and "there is no earlier checkpoint" in error
     assert f"to restart the run from scratch, move {restart} away" in error
     assert json.loads((healthy / "run.json").read_text())["env_steps"] == 900
-    assert bench("status", str(out)).stdout.count(" damaged ") == 1
+    states = [ln.split()[1] for ln in bench("status", str(out)).stdout.splitlines() if "__" in ln.split()[0]]
+    assert sorted(states) == ["damaged", "done", "done", "failed"]
 
 
 @pytest.fixture(scope="module")
