@@ -3,8 +3,9 @@
 Scores are returns over the maximum return each env declares (GMDP tasks: return / 1000), or raw returns
 where an env declares none (:mod:`benchmarks.scores`; the axis labels say which). Aggregates over envs
 compare like with like: raw-return envs are left out of them when normalized ones are there. A run's score
-at an eval step is the mean over that step's eval episodes. rliable 1.2 ignores ``random_state``, so the global NumPy RNG is seeded right
-before every bootstrap call: a fixed ``seed`` gives identical CIs. rliable draws no legends; we add them.
+at an eval step is the mean over that step's eval episodes. rliable 1.2 ignores ``random_state``, so the
+global NumPy RNG is seeded right before every bootstrap call: a fixed ``seed`` gives identical CIs. rliable
+draws no legends; we add them.
 """
 
 from __future__ import annotations
@@ -86,8 +87,8 @@ def _raw_envs(df: pd.DataFrame) -> set[str]:
 
 def score_label(df: pd.DataFrame, envs: Sequence[str] | None = None) -> str:
     """Axis label (lower case) of the scores of ``envs`` (default: all) in the long frame ``df``."""
-    units = set(df.loc[df["env"].isin(envs) if envs is not None else slice(None), "score_unit"]) \
-        if "score_unit" in df else set()
+    rows = df if envs is None else df[df["env"].isin(envs)]
+    units = set(rows["score_unit"]) if "score_unit" in df else set()
     if units == {RAW}:
         return "raw return (the env declares no maximum)"
     return f"normalized score ({units.pop() if len(units) == 1 else 'return / max return'})"

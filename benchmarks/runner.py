@@ -36,8 +36,8 @@ DONE, FAILED, SKIPPED, LOCKED, INTERRUPTED = "done", "failed", "skipped", "locke
 _VERSION_PACKAGES = ("gmdp", "numpy", "torch", "escnn", "gymnasium", "mujoco", "dm_control", "shimmy",
                      "stable_baselines3", "pandas", "rliable", "ray")
 _PROGRESS_INTERVAL_S = 1.0
-logger = logging.getLogger(__name__)
 _PROGRESS_SLICE = 100  # env steps per learn() call at least (see the chunk loop)
+logger = logging.getLogger(__name__)  # notes of a run's worker, e.g. a checkpoint it had to skip
 
 
 class NonFiniteLoss(FloatingPointError):
