@@ -19,7 +19,9 @@ are logged at INFO (logger ``agents.equivariant.agent``) when the agent is built
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import logging
 import math
 from dataclasses import dataclass
@@ -127,7 +129,8 @@ class EqTDMPC(TDMPC):
         """Build the agent for ``env`` (which must expose ``env.unwrapped.symmetry``); logs the per-component
         parameter counts of tdmpc and eq-tdmpc at INFO."""
         self._eq: dict[str, Any] | None = None
-        super().__init__(env, config)
+        with _prints_to_debug_log():  # escnn's caches print what they load
+            super().__init__(env, config)
 
     @classmethod
     def plan_param_counts(cls, env: Any, preset: str = DEFAULT_PRESET, **overrides: Any) -> dict[str, dict[str, Any]]:
@@ -294,6 +297,23 @@ class EqTDMPC(TDMPC):
             mats = torch.as_tensor(self._setup_equivariance()["rho_act"], dtype=torch.float32)
             self._act_transforms_cache = mats.to(self.device)
         return self._act_transforms_cache
+
+
+@contextlib.contextmanager
+def _prints_to_debug_log() -> Any:
+    """What is printed inside the block goes to this module's logger at DEBUG instead of stdout.
+
+    escnn builds the octahedral and icosahedral irreps through joblib caches declared ``verbose=2``, which
+    print a "[Memory] Loading ..." line per cached call; a library must not print. ``sys.stdout`` is swapped
+    for the block only (the agent's construction), so other threads' prints meanwhile land in the log too.
+    """
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            yield
+    finally:
+        for line in captured.getvalue().splitlines():
+            logger.debug("%s", line)
 
 
 def _n_params(module: nn.Module) -> int:

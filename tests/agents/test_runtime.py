@@ -57,12 +57,13 @@ needs_glibc = pytest.mark.skipif(not _has_mallinfo2(), reason="needs glibc >= 2.
 
 
 # What each agent does in a process of its own: build (the acceptance's eq-tdmpc call), run (random steps,
-# the seeding update, then planning and updates), act, save, and load with and without an env.
+# the seeding update, then planning and updates), act; then save, and load with and without an env.
 _AGENT_RUNS = {
+    # The icosahedral group by default, with escnn (whose caches print unless the agent routes it to logging).
     "eq-tdmpc": """
-        env = gym.make("GMDP/PointMass2D-v0")
+        env = gym.make("GMDP/PointMass3D-1ball-v0")
         agent = agents.make("eq-tdmpc", env, preset="cpu", seed_steps=2, seed_updates=1)
-        agent.learn(env, 40)
+        agent.learn(env, 16)
         agent.act(env.reset(seed=0)[0])
     """,
     "sac": """
