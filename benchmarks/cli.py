@@ -7,7 +7,8 @@ examples:
   gmdp-bench plot runs --out runs/plots
   gmdp-bench report runs
 
-exit codes: 0 success, 1 some run failed (the others finished), 2 bad input (nothing written).
+exit codes: 0 success, 1 some run failed or its folder is damaged (the others finished), 2 bad
+input (nothing written).
 """
 
 from __future__ import annotations
@@ -70,6 +71,8 @@ def _add_bootstrap_args(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (exposed for documentation and tests)."""
+    import agents  # the presets (no torch import)
+
     # The module docstring is the help text: plain text, its examples kept as written.
     head, _, rest = __doc__.partition("\n\n")
     p = _Parser(prog="gmdp-bench", description=head, epilog=rest,
@@ -101,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
     seeds.add_argument("--seed-list", help="explicit seeds, e.g. 0,3,7")
     r.add_argument("--steps", type=_steps, help="environment steps per run (counting action repeat)")
-    r.add_argument("--preset", default="cpu", help="agent preset: paper, cpu, demo or smoke (default cpu)")
+    r.add_argument("--preset", default=agents.DEFAULT_PRESET,
+                   help=f"agent preset: {', '.join(agents.PRESETS)} (default {agents.DEFAULT_PRESET})")
     r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable); see the rule below")
     r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default steps/10)")
@@ -112,8 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, metavar="DIR", help="results directory (created if needed)")
     r.add_argument("--workers", type=_positive_int, default=1, help="parallel runs (local launcher; default 1)")
     r.add_argument("--threads", type=_positive_int, default=1,
-                   help="torch threads per run, also its Ray num_cpus (default 1: small networks gain little "
-                        "from more, and oversubscribed cores slow torch down 10x; use --workers for throughput)")
+                   help="torch threads per run (the one thread setting: presets set none), also its Ray "
+                        "num_cpus (default 1: small networks gain little from more, and oversubscribed cores "
+                        "slow torch down 10x; use --workers for throughput)")
     r.add_argument("--launcher", choices=("local", "ray"), default="local", help="default local")
     r.add_argument("--address", help="Ray cluster address (host:port or auto); default: start a local one")
     r.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
@@ -169,18 +174,29 @@ def cmd_list() -> int:
     return EXIT_OK
 
 
-def _check_existing(specs: list, out: Path) -> None:
-    """An existing run keeps its eval protocol: a sweep asking for another one is refused up front."""
-    from benchmarks.store import RunFiles
+def _check_existing(specs: list, out: Path) -> dict[str, str]:
+    """An existing run keeps its eval protocol: a sweep asking for another one is refused up front.
 
+    Returns the runs whose folders cannot be read (run id -> the one-line reason): they are left alone.
+    """
+    from benchmarks.store import DamagedRun, RunFiles
+
+    damaged: dict[str, str] = {}
     for sp in specs:
-        meta = RunFiles(out / sp.run_id).read_meta()
+        files = RunFiles(out / sp.run_id)
+        try:
+            files.check()
+        except DamagedRun as e:
+            damaged[sp.run_id] = str(e)
+            continue
+        meta = files.read_meta()
         if not meta:
             continue
         for key in ("eval_every", "eval_episodes", "probe_states"):
             if meta.get(key) is not None and meta[key] != getattr(sp, key):
                 raise SpecError(f"run {sp.run_id} in {out} was started with {key.replace('_', '-')} "
                                 f"{meta[key]}, not {getattr(sp, key)}; use another --out or the same value")
+    return damaged
 
 
 def cmd_run(a: argparse.Namespace) -> int:
@@ -197,22 +213,28 @@ def cmd_run(a: argparse.Namespace) -> int:
         threads = a.threads
         specs = spec.build_sweep(a.algos, a.envs, a.seeds, a.seed_list, a.preset, a.steps, a.eval_every,
                                  a.eval_episodes, a.sets, threads, a.probe_states)
-        _check_existing(specs, out)
+        damaged = _check_existing(specs, out)
     except SpecError as e:
         return _fail(str(e))
     show = sys.stderr.isatty() if a.progress == "auto" else a.progress == "always"
     # With bars on screen, log lines are written above them instead of through them.
     with logging_redirect_tqdm() if show else contextlib.nullcontext():
-        results = run_sweep(specs, out, launcher=a.launcher, workers=a.workers, address=a.address,
-                            show_progress=show)
+        results = [{"run_id": rid, "status": "damaged", "error": why, "env_steps": None}
+                   for rid, why in damaged.items()]
+        results += run_sweep([sp for sp in specs if sp.run_id not in damaged], out, launcher=a.launcher, workers=a.workers, address=a.address,
+                             show_progress=show)
     counts: dict[str, int] = {}
     for r in results:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     summary = ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
     print(f"sweep: {len(results)} runs: {summary}  ->  {out}")
-    bad = [r for r in results if r["status"] == "failed"]
+    bad = [r for r in results if r["status"] in ("failed", "damaged")]
     for r in bad:
-        print(f"  FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+        if r["status"] == "failed":
+            print(f"  FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+        else:
+            print(f"  DAMAGED {r['run_id']}: {r['error']}; left alone (move the folder away to rerun the run "
+                  "from scratch)", file=sys.stderr)
     for r in results:
         if r["status"] == "locked":
             print(f"  skipped {r['run_id']}: another process is running it", file=sys.stderr)
@@ -240,6 +262,9 @@ def cmd_status(a: argparse.Namespace) -> int:
         return EXIT_OK
     width = max(len(r) for r in runs["run_id"])
     for r in runs.itertuples(index=False):
+        if r.status == "damaged":  # its files cannot be read: the reason instead of the numbers
+            print(f"{r.run_id:{width}s}  damaged  {r.error}")
+            continue
         files = RunFiles(Path(r.path))
         meta = files.read_meta() or {}
         last = meta.get("last_eval")

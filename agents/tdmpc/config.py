@@ -107,9 +107,8 @@ class TDMPCConfig(RunConfig):
 #: Presets as overrides of the published defaults.
 TDMPC_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    # Sized so that one agent step (plan + one update) stays near 50 ms on 2 CPU cores
-    # (benchmarks/speed/agent_step.py measures it). One torch thread: at these sizes a second thread
-    # gains little, and parallel runs on a shared machine make multi-threaded torch collapse (spin waits).
+    # Sized so that one agent step (plan + one update) stays near 50 ms on 2 CPU cores with one torch
+    # thread (benchmarks/speed/agent_step.py measures it; threads are the process's: agents.runtime).
     "cpu": {
         "enc_dim": 128,
         "mlp_dim": 128,
@@ -117,7 +116,6 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "num_elites": 32,
         "iterations": 4,
         "batch_size": 128,
-        "num_threads": 1,
     },
     # `make demo`: learns GMDP/Reacher-easy-v0 in about 12k env steps, within minutes on 2 cores. Small
     # networks; 6k env steps of random actions (they reach the target for each of the 8 seeds checked;
@@ -136,7 +134,6 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "std_schedule_steps": 2500,
         "horizon_schedule_steps": 2500,
         "max_buffer_size": 100_000,
-        "num_threads": 1,
     },
     # Tiny: tests and smoke sweeps (a 2000-env-step run takes seconds).
     "smoke": {
@@ -152,6 +149,5 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "std_schedule_steps": 500,
         "horizon_schedule_steps": 500,
         "max_buffer_size": 100_000,
-        "num_threads": 1,
     },
 }

@@ -6,9 +6,11 @@ ablations, backend resolution. Cases with the escnn backend skip where escnn is 
 from __future__ import annotations
 
 import importlib.util
+import logging
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -203,10 +205,14 @@ def test_param_counts_equal_for_both_backends(env_id, groups):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_built_counts_match_plan_and_are_printed(capsys, backend):
+def test_built_counts_match_plan_and_are_logged_at_info(capsys, caplog, backend):
     env = gym.make(ENV_2D)
-    agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4", backend=backend)
-    out = capsys.readouterr().out
+    with caplog.at_level(logging.INFO, logger="agents.equivariant.agent"):
+        agent = agents.make("eq-tdmpc", env, preset="cpu", group="D4", backend=backend)
+    (record,) = [r for r in caplog.records if r.name == "agents.equivariant.agent"]
+    assert record.levelno == logging.INFO
+    out = record.getMessage()
+    assert capsys.readouterr() == ("", "")  # logged, not printed
     counts = agent.param_counts()
     for key, p in agent.eq_plan.items():
         assert counts[key] == p["eq_tdmpc"]
@@ -412,3 +418,18 @@ def test_fourier_checkpoint_of_other_bases_is_refused(tmp_path):
     torch.save(ckpt, tmp_path / "old.pt")
     with pytest.raises(ValueError, match="fourier weights are in escnn's bases.*retrain"):
         agents.load(tmp_path / "old.pt", gym.make(ENV_2D))
+
+
+@needs_escnn
+def test_escnn_cache_prints_go_to_the_debug_log_not_stdout() -> None:
+    """escnn's joblib caches print a line per octahedral irrep they load; the agent routes them to logging.
+    A fresh process (escnn keeps the groups it built), once quiet and once with DEBUG logging on stderr."""
+    code = ("import logging, sys, gymnasium as gym, gmdp_envs, agents\n"
+            "if sys.argv[1] == 'debug': logging.basicConfig(level=logging.DEBUG, format='%(name)s: %(message)s')\n"
+            f"agents.make('eq-tdmpc', gym.make({ENV_3D!r}), preset='smoke', group='O', backend='escnn')\n")
+    root = Path(__file__).resolve().parents[2]
+    runs = {how: subprocess.run([sys.executable, "-c", code, how], capture_output=True, text=True, cwd=root,
+                                env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin", "MUJOCO_GL": "egl"},
+                                timeout=300) for how in ("quiet", "debug")}
+    assert runs["quiet"].returncode == 0 and runs["quiet"].stdout == runs["quiet"].stderr == ""
+    assert runs["debug"].stdout == "" and "agents.equivariant.agent: [Memory]" in runs["debug"].stderr
