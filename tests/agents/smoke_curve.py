@@ -58,7 +58,7 @@ def record_in_subprocess(root: Path) -> dict[str, Any]:
     code = "import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import smoke_curve; " \
            "print(json.dumps(smoke_curve.record()))"
     out = subprocess.run([sys.executable, "-c", code, str(root), str(Path(__file__).parent)], check=True,
-                         capture_output=True, text=True, env={**os.environ, "MUJOCO_GL": "egl"},
+                         capture_output=True, text=True, env={**os.environ},
                          timeout=900)
     return json.loads(out.stdout.strip().splitlines()[-1])
 

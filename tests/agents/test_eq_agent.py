@@ -421,15 +421,12 @@ def test_fourier_checkpoint_of_other_bases_is_refused(tmp_path):
 
 
 @needs_escnn
-def test_escnn_cache_prints_go_to_the_debug_log_not_stdout() -> None:
-    """escnn's joblib caches print a line per octahedral irrep they load; the agent routes them to logging.
-    A fresh process (escnn keeps the groups it built), once quiet and once with DEBUG logging on stderr."""
-    code = ("import logging, sys, gymnasium as gym, gmdp_envs, agents\n"
-            "if sys.argv[1] == 'debug': logging.basicConfig(level=logging.DEBUG, format='%(name)s: %(message)s')\n"
+def test_making_an_escnn_agent_prints_nothing() -> None:
+    """escnn's joblib caches print a line per octahedral irrep they load unless quieted (the escnn bridge
+    does). A fresh process, as escnn keeps the groups it built."""
+    code = ("import gymnasium as gym, gmdp_envs, agents\n"
             f"agents.make('eq-tdmpc', gym.make({ENV_3D!r}), preset='smoke', group='O', backend='escnn')\n")
     root = Path(__file__).resolve().parents[2]
-    runs = {how: subprocess.run([sys.executable, "-c", code, how], capture_output=True, text=True, cwd=root,
-                                env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin", "MUJOCO_GL": "egl"},
-                                timeout=300) for how in ("quiet", "debug")}
-    assert runs["quiet"].returncode == 0 and runs["quiet"].stdout == runs["quiet"].stderr == ""
-    assert runs["debug"].stdout == "" and "agents.equivariant.agent: [Memory]" in runs["debug"].stderr
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
+                       env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}, timeout=300)
+    assert r.returncode == 0 and r.stdout == r.stderr == "", r.stderr[-2000:]

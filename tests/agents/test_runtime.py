@@ -40,7 +40,7 @@ _PROBE = textwrap.dedent("""
 def _run(body: str) -> tuple[dict, str, str]:
     """Run ``_PROBE`` + ``body`` (which prints one JSON line last) in a fresh interpreter."""
     r = subprocess.run([sys.executable, "-c", _PROBE + textwrap.dedent(body)], capture_output=True, text=True,
-                       cwd=ROOT, env={"PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"},
+                       cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
                        timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     *out, last = r.stdout.splitlines()

@@ -196,7 +196,7 @@ def test_status_plot_report_name_a_damaged_run_in_one_line_and_go_on(tmp_path: P
     # report in a process of its own: what a user sees on stderr
     r = subprocess.run([sys.executable, "-m", "benchmarks.cli", "report", str(tmp_path), "--reps", "50"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300,
-                       env={**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl"})
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert r.returncode == 0, r.stderr[-2000:]
     assert "| tdmpc | 2 (2/0) |" in r.stdout and "| eq-tdmpc-O | 3 (3/0) |" in r.stdout
     assert "## Damaged runs (left out)" in r.stdout and damaged in r.stdout
