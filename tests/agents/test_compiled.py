@@ -20,7 +20,7 @@ from torch._dynamo.utils import counters
 import agents
 import gmdp_envs  # noqa: F401  (registers the envs)
 from agents.tdmpc.planner import PlanNoise, estimate_value, num_pi_trajs, plan
-from tests.agents.test_tdmpc_agent import Recorder
+from tests.agents.test_tdmpc_agent import Recorder, continue_training
 
 ENV_2D, ENV_3D = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0"
 TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, iterations=2, horizon=2,
@@ -188,15 +188,10 @@ def test_compiled_run_graph_count_plain_checkpoint_and_resume(tmp_path) -> None:
         assert set(ckpt[key]) == set(agent.model.state_dict()) and not any("_orig_mod" in k for k in ckpt[key])
     assert ckpt["config"]["compile"] is True
 
-    def cont(a, env) -> tuple[np.ndarray, list[dict]]:
-        rows: list[dict] = []
-        a.learn(env, 120, log=rows.append)
-        return np.stack(env.actions), rows
-
-    acts_a, rows_a = cont(agent, Recorder(gym.make(ENV_2D)))
+    acts_a, rows_a = continue_training(agent, ENV_2D, 120)
     loaded = agents.load(path, Recorder(gym.make(ENV_2D)))
     assert loaded.config.compile and loaded._value_fn is loaded.compiled["value"]
-    acts_b, rows_b = cont(loaded, Recorder(gym.make(ENV_2D)))
+    acts_b, rows_b = continue_training(loaded, ENV_2D, 120)
     assert np.array_equal(acts_a, acts_b)
     keys = ["consistency_loss", "reward_loss", "value_loss", "pi_loss", "env_step"]
     assert [[r.get(k) for k in keys] for r in rows_a] == [[r.get(k) for k in keys] for r in rows_b]

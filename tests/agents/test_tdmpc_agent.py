@@ -30,6 +30,13 @@ class Recorder(gym.Wrapper):
         return self.env.step(action)
 
 
+def continue_training(agent, env_id: str, n_env_steps: int) -> tuple[np.ndarray, list[dict]]:
+    """``agent`` learns ``n_env_steps`` more in a fresh ``env_id``: the actions it took and its log rows."""
+    env, rows = Recorder(gym.make(env_id)), []
+    agent.learn(env, n_env_steps, log=rows.append)
+    return np.stack(env.actions), rows
+
+
 def make_agent(env_id: str = ENV2D, seed: int = 0, **kw):
     env = Recorder(gym.make(env_id))
     return agents.make("tdmpc", env, preset="smoke", seed=seed, **{**FAST, **kw}), env
@@ -129,17 +136,12 @@ def test_save_load_continue_is_exact(tmp_path) -> None:
     agent.save(path)
     assert path.exists() and not list(tmp_path.glob(".*tmp*"))
 
-    def cont(a, env) -> tuple[np.ndarray, list[dict]]:
-        rows: list[dict] = []
-        a.learn(env, 200, log=rows.append)
-        return np.stack(env.actions), rows
-
     # The original continues into a fresh env (restored from the saved episode state) ...
-    acts_a, rows_a = cont(agent, Recorder(gym.make(ENV2D)))
+    acts_a, rows_a = continue_training(agent, ENV2D, 200)
     # ... and so does the loaded copy: the same actions and the same losses, exactly.
     loaded = agents.load(path, Recorder(gym.make(ENV2D)))
     assert loaded.config == agent.config and loaded.env_steps == 300
-    acts_b, rows_b = cont(loaded, Recorder(gym.make(ENV2D)))
+    acts_b, rows_b = continue_training(loaded, ENV2D, 200)
     assert np.array_equal(acts_a, acts_b)
     keys = ["consistency_loss", "reward_loss", "value_loss", "pi_loss", "env_step"]
     assert [[r.get(k) for k in keys] for r in rows_a] == [[r.get(k) for k in keys] for r in rows_b]
