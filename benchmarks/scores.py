@@ -34,10 +34,9 @@ def max_return_of(env_id: str) -> float | None:
     env cannot be made here."""
     import gymnasium as gym
 
-    from benchmarks.spec import _ensure_env_registered
+    import gmdp_envs  # noqa: F401  (registers the suite; gym.make imports the module of a module:EnvId id)
 
     try:
-        _ensure_env_registered(env_id)
         env = gym.make(env_id)
     except Exception:  # not installed here, or gone: its returns stay raw
         return None

@@ -14,14 +14,13 @@ escnn modules) therefore remains correct but is no longer required for correctne
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents.equivariant.mlp import tdmpc_init_scale
+from agents.equivariant.mlp_base import LAYER_NORM_EPS, EquivariantMLP, plain_layer_norm, tdmpc_init_scale
 
 __all__ = ["EscnnMLP", "RegularLayerNorm", "as_fields", "ESCNN_MISSING"]
 
@@ -48,7 +47,7 @@ class RegularLayerNorm(nn.Module):
     commutes with the regular representation.
     """
 
-    def __init__(self, n_fields: int, order: int, eps: float = 1e-5) -> None:
+    def __init__(self, n_fields: int, order: int, eps: float = LAYER_NORM_EPS) -> None:
         super().__init__()
         if n_fields < 1 or order < 1:
             raise ValueError(f"RegularLayerNorm needs n_fields >= 1 and order >= 1, got {n_fields}, {order}")
@@ -73,13 +72,8 @@ class RegularLayerNorm(nn.Module):
         return F.layer_norm(x, (self.size,), w, b, self.eps)
 
     def export(self) -> nn.LayerNorm:
-        """A plain ``torch.nn.LayerNorm`` with identical outputs."""
-        w, b = self.expanded_affine()
-        ln = nn.LayerNorm(self.size, eps=self.eps)
-        with torch.no_grad():
-            ln.weight.copy_(w)
-            ln.bias.copy_(b)
-        return ln.eval()
+        """A plain ``torch.nn.LayerNorm`` with identical outputs, in eval mode."""
+        return plain_layer_norm(*self.expanded_affine(), self.eps)
 
 
 @torch.no_grad()
@@ -95,7 +89,7 @@ def _init_linear(lin) -> None:
         lin.bias.zero_()
 
 
-class EscnnMLP(nn.Module):
+class EscnnMLP(EquivariantMLP):
     """Equivariant MLP ``in_repr -> [regular]*h_1 -> ... -> [regular]*h_k -> out_repr``.
 
     Args:
@@ -111,6 +105,7 @@ class EscnnMLP(nn.Module):
 
     Hidden activations are pointwise ELU, which commutes with the regular representation because it
     acts by permutation matrices in escnn's basis. Biases exist only on trivial components (escnn).
+    Inputs may have any leading dimensions ``(..., in_size)``.
     """
 
     def __init__(
@@ -121,7 +116,6 @@ class EscnnMLP(nn.Module):
         out_repr,
         first_layer_norm_tanh: bool = False,
     ) -> None:
-        super().__init__()
         # escnn is heavy; import it only when an equivariant network is actually built.
         try:
             from escnn import gspaces
@@ -129,25 +123,15 @@ class EscnnMLP(nn.Module):
         except ImportError:
             raise ImportError(ESCNN_MISSING) from None
 
-        hidden_fields = [int(h) for h in hidden_fields]
-        if any(h < 1 for h in hidden_fields):
-            raise ValueError(f"hidden_fields must be positive integers, got {list(hidden_fields)}")
-        if first_layer_norm_tanh and not hidden_fields:
-            raise ValueError("first_layer_norm_tanh=True needs at least one hidden layer (hidden_fields is empty)")
         in_fields, out_fields = as_fields(in_repr), as_fields(out_repr)
-        if any(r.group != group for r in in_fields + out_fields):
-            raise ValueError("in_repr and out_repr must be representations of `group`")
-
-        self.group = group
+        super().__init__(group, in_fields, hidden_fields, out_fields, first_layer_norm_tanh)
         self.in_fields = in_fields
         self.out_fields = out_fields
-        self.hidden_fields = tuple(hidden_fields)
-        self.first_layer_norm_tanh = bool(first_layer_norm_tanh)
 
         gspace = gspaces.no_base_space(group)
         regular = group.regular_representation
         types = [enn.FieldType(gspace, in_fields)]
-        types += [enn.FieldType(gspace, [regular] * h) for h in hidden_fields]
+        types += [enn.FieldType(gspace, [regular] * h) for h in self.hidden_fields]
         types += [enn.FieldType(gspace, out_fields)]
         self.field_types = tuple(types)
         layers = []
@@ -161,19 +145,9 @@ class EscnnMLP(nn.Module):
             lin.train(True)
             layers.append(lin)
         self.layers = nn.ModuleList(layers)
-        self.norm = RegularLayerNorm(hidden_fields[0], group.order()) if first_layer_norm_tanh else None
+        self.norm = RegularLayerNorm(self.hidden_fields[0], self.order) if self.first_layer_norm_tanh else None
         self._cache: list[tuple[torch.Tensor, torch.Tensor | None]] | None = None
         self._cache_key: tuple | None = None
-
-    @property
-    def in_size(self) -> int:
-        """Input dimension."""
-        return sum(r.size for r in self.in_fields)
-
-    @property
-    def out_size(self) -> int:
-        """Output dimension."""
-        return sum(r.size for r in self.out_fields)
 
     def train(self, mode: bool = True) -> "EscnnMLP":
         """Set the mode of this module; the escnn linears stay in train mode (we cache their matrices)."""
@@ -217,29 +191,6 @@ class EscnnMLP(nn.Module):
                 x = F.elu(x)
         return x
 
-    def export(self) -> nn.Sequential:
-        """A plain torch module (Linear/ELU/LayerNorm/Tanh) with identical outputs, in eval mode.
-
-        It is a snapshot: later updates of this module's parameters do not reach it.
-        """
-        mods: list[nn.Module] = []
-        with torch.no_grad():
-            mats = [lin.expand_parameters() for lin in self.layers]
-        for i, (w, b) in enumerate(mats):
-            lin = nn.Linear(w.shape[1], w.shape[0], bias=b is not None)
-            with torch.no_grad():
-                lin.weight.copy_(w)
-                if b is not None:
-                    lin.bias.copy_(b)
-            mods.append(lin)
-            if i == len(mats) - 1:
-                break
-            if i == 0 and self.norm is not None:
-                mods += [self.norm.export(), nn.Tanh()]
-            else:
-                mods.append(nn.ELU())
-        return nn.Sequential(*mods).eval()
-
-    def extra_repr(self) -> str:
-        return (f"group={self.group.name}, in={self.in_size}, hidden_fields={list(self.hidden_fields)}, "
-                f"out={self.out_size}, first_layer_norm_tanh={self.first_layer_norm_tanh}")
+    def norm_affine(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-feature (weight, bias) of the first LayerNorm (see :meth:`RegularLayerNorm.expanded_affine`)."""
+        return self.norm.expanded_affine()

@@ -1,6 +1,6 @@
 """Finite groups of orthogonal matrices and their real irreducible representations, computed with numpy.
 
-The fourier backend (:mod:`agents.equivariant.fourier`) needs, for the finite group G an agent is built
+The fourier backend (:mod:`agents.equivariant.fourier_mlp`) needs, for the finite group G an agent is built
 on: G's real irreps (one orthogonal matrix per element), the change of basis that splits the regular
 representation into them, and the irreps of the env's observation and action fields.
 :func:`from_symmetry` computes all of it from ``env.unwrapped.symmetry`` (G's element matrices and the

@@ -5,15 +5,16 @@ escnn-style equivariant linear layers):
 
 * ``"escnn"``: :class:`agents.equivariant.escnn_mlp.EscnnMLP` (dense expanded matrices) on escnn groups
   (``symmetry.to_escnn``; needs the ``gmdp[escnn]`` extra);
-* ``"fourier"``: ``agents.equivariant.fourier.FourierMLP`` (irrep-basis computation) on
-  :mod:`agents.equivariant.irreps` groups (``irreps.from_symmetry``; numpy only), imported lazily.
+* ``"fourier"``: :class:`agents.equivariant.fourier_mlp.FourierMLP` (irrep-basis computation) on
+  :mod:`agents.equivariant.irreps` groups (``irreps.from_symmetry``; numpy only).
+
+Both backends are imported lazily, when one is built (escnn is heavy and optional); neither imports this
+module (what they share is in the leaf :mod:`agents.equivariant.mlp_base`).
 
 The counting helpers read only what both kinds of group offer (irrep ids, sizes, ``irrep(*id)``).
 """
 
 from __future__ import annotations
-
-import math
 
 from collections import Counter
 from collections.abc import Sequence
@@ -24,17 +25,6 @@ __all__ = ["BACKENDS", "build_equivariant_mlp", "hom_dim", "n_trivial", "equivar
            "repr_size"]
 
 BACKENDS = ("escnn", "fourier")
-
-
-def tdmpc_init_scale(matrix: "torch.Tensor") -> float:
-    """Factor that gives a random equivariant layer's dense ``(out, in)`` matrix TD-MPC's init scale.
-
-    TD-MPC's orthogonal init has entry variance 1/max(fan_in, fan_out); both backends draw random
-    coefficients and rescale by this factor, so that they start alike.
-    """
-    n_out, n_in = matrix.shape
-    rms = float(matrix.pow(2).mean().sqrt().clamp_min(1e-12))
-    return 1.0 / (math.sqrt(max(n_in, n_out)) * rms)
 
 
 def build_equivariant_mlp(
@@ -64,7 +54,7 @@ def build_equivariant_mlp(
 
         return EscnnMLP(group, in_repr, hidden_fields, out_repr, first_layer_norm_tanh=first_layer_norm_tanh)
     if backend == "fourier":
-        from .fourier import FourierMLP
+        from .fourier_mlp import FourierMLP
 
         return FourierMLP(group, as_repr(in_repr), hidden_fields, as_repr(out_repr),
                           first_layer_norm_tanh=first_layer_norm_tanh)

@@ -22,7 +22,7 @@ import gmdp_envs  # noqa: F401  (registers the envs)
 
 from agents.equivariant.agent import EqTDMPC
 from agents.equivariant.escnn_mlp import EscnnMLP
-from agents.equivariant.fourier import FourierMLP
+from agents.equivariant.fourier_mlp import FourierMLP
 from agents.tdmpc.action_space import BoxGeometry, FieldGeometry
 from agents.tdmpc.planner import PlanNoise, num_pi_trajs, plan
 

@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from agents.equivariant import irreps
-from agents.equivariant.fourier import FourierLinear, FourierMLP
+from agents.equivariant.fourier_mlp import FourierLinear, FourierMLP
 from gmdp_envs.symmetry import GeometricSymmetry, make_fields
 
 GROUPS = ("D2", "D4", "D8", "O", "I", "Oh", "Ih")
@@ -118,7 +118,7 @@ def test_reset_parameters_draws_with_init_std():
 def test_fused_kernels_equal_composite_ops(name, monkeypatch):
     """The hand-written forward/backward (irrep blocks into one buffer, LayerNorm + Tanh) equal the
     composite torch ops used under torch.func, outputs and every gradient, in float64."""
-    import agents.equivariant.fourier as fourier_module
+    import agents.equivariant.fourier_kernels as fourier_kernels
 
     G, obs, act = setup(name)
     with float64():  # regular hidden fields, a generic input and a mixed output (act + scalar)
@@ -132,7 +132,7 @@ def test_fused_kernels_equal_composite_ops(name, monkeypatch):
         return y, torch.autograd.grad((y * torch.arange(y.numel(), dtype=y.dtype).reshape(y.shape)).sum(), wrt)
 
     y_fast, g_fast = run()
-    monkeypatch.setattr(fourier_module, "_is_plain", lambda *tensors: False)
+    monkeypatch.setattr(fourier_kernels, "_is_plain", lambda *tensors: False)
     y_ref, g_ref = run()
     torch.testing.assert_close(y_fast, y_ref, atol=1e-12, rtol=1e-12)
     for a, b in zip(g_fast, g_ref):
@@ -244,7 +244,7 @@ def test_direct_sums_are_cut_into_regular_and_generic_segments():
 
 def test_building_and_running_imports_no_escnn():
     """The fourier backend is numpy + torch only: escnn stays unimported (it may not be installed)."""
-    code = ("import sys, torch; from tests.agents.test_fourier import setup; from agents.equivariant.fourier "
+    code = ("import sys, torch; from tests.agents.test_fourier import setup; from agents.equivariant.fourier_mlp "
             "import FourierMLP; G, obs, act = setup('I'); FourierMLP(G, obs, [2], act)(torch.zeros(3, obs.size)); "
             "print([m for m in sys.modules if m.split('.')[0] == 'escnn'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -24,7 +24,7 @@ from escnn import nn as enn  # noqa: E402
 from escnn.nn.init import _generalized_he_init_variances  # noqa: E402
 
 from agents.equivariant import irreps  # noqa: E402
-from agents.equivariant.fourier import FourierLinear, FourierMLP  # noqa: E402
+from agents.equivariant.fourier_mlp import FourierLinear, FourierMLP  # noqa: E402
 from tests.agents.test_fourier import float64, randomize, rotated, symmetry  # noqa: E402
 
 GROUPS = ("D4", "D8", "O", "I", "Oh")
@@ -210,7 +210,7 @@ def test_init_distribution_equals_escnn_generalized_he(name):
         np.testing.assert_allclose(u.T @ u, np.eye(nw), atol=1e-4)
         # Control: a std off by 2x on one irrep's block is detected.
         a_bad = a_four.copy()
-        a_bad[:, : four._w_sizes[0]] *= 2.0  # the first block
+        a_bad[:, : four.layout.w_sizes[0]] *= 2.0  # the first block
         u_bad, *_ = np.linalg.lstsq(a_escnn, a_bad, rcond=None)
         assert np.abs(u_bad.T @ u_bad - np.eye(nw)).max() > 0.5
         assert torch.all(four.bias == 0)
