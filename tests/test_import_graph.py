@@ -90,7 +90,8 @@ def graph() -> dict[str, set[str]]:
 
 def test_the_walk_sees_every_module_and_its_lazy_imports(graph: dict[str, set[str]]) -> None:
     # Every package and a deep module are in the graph, and known function-level imports are edges.
-    assert {"gmdp_envs", "agents", "benchmarks", "agents.equivariant.fourier_mlp", "benchmarks.speed.env_step"} <= set(graph)
+    some = {"gmdp_envs", "agents", "benchmarks", "agents.equivariant.fourier_mlp", "benchmarks.speed.env_step"}
+    assert some <= set(graph)
     assert "agents.equivariant.fourier_mlp" in graph["agents.equivariant.mlp"]  # inside build_equivariant_mlp
     assert "agents.equivariant.irreps" in graph["agents.equivariant.mlp"]  # relative, inside as_repr
 

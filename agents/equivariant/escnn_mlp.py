@@ -108,14 +108,8 @@ class EscnnMLP(EquivariantMLP):
     Inputs may have any leading dimensions ``(..., in_size)``.
     """
 
-    def __init__(
-        self,
-        group,
-        in_repr,
-        hidden_fields: Sequence[int],
-        out_repr,
-        first_layer_norm_tanh: bool = False,
-    ) -> None:
+    def __init__(self, group, in_repr, hidden_fields: Sequence[int], out_repr,
+                 first_layer_norm_tanh: bool = False) -> None:
         # escnn is heavy; import it only when an equivariant network is actually built.
         try:
             from escnn import gspaces

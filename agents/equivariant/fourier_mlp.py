@@ -92,8 +92,8 @@ class FourierLinear(nn.Module):
                                  torch.as_tensor(s.change_of_basis[:, s.rows_for(used)], dtype=dtype),
                                  persistent=False)
         self.weight = nn.Parameter(torch.empty(sum(self.layout.w_sizes), dtype=dtype))
-        self.bias = (nn.Parameter(torch.zeros(sum(self.layout.bias_sizes), dtype=dtype)) if self.layout.has_bias
-                     else None)
+        has_bias = self.layout.has_bias
+        self.bias = nn.Parameter(torch.zeros(sum(self.layout.bias_sizes), dtype=dtype)) if has_bias else None
         self.reset_parameters()
 
     @property
@@ -104,8 +104,8 @@ class FourierLinear(nn.Module):
     def init_std(self) -> torch.Tensor:
         """Per-entry std of ``weight`` at initialization: ``1 / sqrt(n_in)`` for an irrep's block, where
         ``n_in`` is that irrep's multiplicity in the input (escnn's ``generalized_he_init`` for real irreps)."""
-        parts = [torch.full((n,), s, dtype=self.weight.dtype) for n, s in zip(self.layout.w_sizes,
-                                                                               self.layout.init_std)]
+        sizes, stds = self.layout.w_sizes, self.layout.init_std
+        parts = [torch.full((n,), s, dtype=self.weight.dtype) for n, s in zip(sizes, stds)]
         return torch.cat(parts) if parts else torch.zeros(0, dtype=self.weight.dtype)
 
     @torch.no_grad()
@@ -205,14 +205,8 @@ class FourierMLP(EquivariantMLP):
     ``norm_weight`` / ``norm_bias``. Zeroing ``layers[-1].weight`` (and bias) zeroes the output.
     """
 
-    def __init__(
-        self,
-        group,
-        in_repr,
-        hidden_fields: Sequence[int],
-        out_repr,
-        first_layer_norm_tanh: bool = False,
-    ) -> None:
+    def __init__(self, group, in_repr, hidden_fields: Sequence[int], out_repr,
+                 first_layer_norm_tanh: bool = False) -> None:
         check_fourier_group(group)
         super().__init__(group, [in_repr], hidden_fields, [out_repr], first_layer_norm_tanh)
         hidden = list(self.hidden_fields)

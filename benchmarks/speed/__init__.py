@@ -1,1 +1,3 @@
-"""Micro-benchmarks (not tests): ``python -m benchmarks.speed.env_step`` times the GMDP env steps."""
+"""Micro-benchmarks (not tests), each a ratio to a baseline measured in the same process:
+``python -m benchmarks.speed.env_step`` (GMDP env steps vs dm_control), ``benchmarks.speed.agent_step``
+(eq-tdmpc steps vs tdmpc) and ``benchmarks.speed.equivariant_mlp`` (equivariant MLPs vs the plain MLP)."""

@@ -3,20 +3,12 @@
 from __future__ import annotations
 
 import pytest
-import torch
 
 from agents import runtime
 from benchmarks.speed import equivariant_mlp
-
-
-@pytest.fixture(autouse=True)
-def _restore_cpu_settings():
-    """The benchmark applies agents.runtime.configure to the whole process: put torch's part back after it
-    (the allocator setting cannot be undone; it changes no result)."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-    torch.set_flush_denormal(False)
+# The benchmark applies agents.runtime.configure to the whole process: the agent-step tests' autouse fixture
+# puts torch's part back after each test.
+from tests.benchmarks.test_speed_agent_step import _restore_cpu_settings  # noqa: F401
 
 
 def test_table_has_every_group_backend_and_ratio(capsys: pytest.CaptureFixture[str]) -> None:
@@ -30,7 +22,8 @@ def test_table_has_every_group_backend_and_ratio(capsys: pytest.CaptureFixture[s
         # round(32 / sqrt|G|) regular fields, a latent of round(50 / sqrt|G|) fields; the same count in both backends
         assert (r["order"], r["fields"]) == {"D4": (8, 11), "D2": (4, 16)}[r["group"]]
         assert r["latent"] == round(50 / r["order"] ** 0.5) * r["order"]
-        assert r["fourier_params"] == r["escnn_params"] > 0 and r["plain_params"] == (53 + 1) * 32 + (32 + 1) * 32 + (32 + 1) * 50
+        assert r["fourier_params"] == r["escnn_params"] > 0
+        assert r["plain_params"] == (53 + 1) * 32 + (32 + 1) * 32 + (32 + 1) * 50
         (line,) = [line for line in out.splitlines() if line.startswith(f"| {r['group']} |")]
         cells = line.strip(" |").split(" | ")
         assert cells[4] == f"{r['fourier_params']} ({r['plain_params']})"
