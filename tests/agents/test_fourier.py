@@ -1,6 +1,6 @@
 """Tests of the irrep-basis ("fourier") equivariant MLP backend, built on numpy groups (no escnn needed).
 
-What is proven: exact equivariance for every element of D2, D4, D8, O, I, Oh, Ih (float32, 1e-4), the
+What is tested: exact equivariance for every element of D2, D4, D8, O, I, Oh, Ih (float32, 1e-4), the
 initialization distribution, the hand-written kernels against composite torch ops, vmap over stacked
 parameters, no stale state after in-place updates, the segment logic, and the errors for unsupported
 groups and bad input. Agreement with escnn (same span, counts, init distribution, whole networks):

@@ -2,7 +2,7 @@
 
 Both act on the same flat field layout; regular fields are indexed by group elements, which the two
 number differently: escnn's matrices are compared after relabelling the elements (matched through their
-orthogonal matrices). What is proven: the same parameter count and the same span of linear maps as
+orthogonal matrices). What is tested: the same parameter count and the same span of linear maps as
 escnn's ``nn.Linear`` (both directions, by least squares), the same initialization distribution
 (escnn's generalized He init: the two parametrizations differ by an orthogonal map), and equality of
 whole networks with EscnnMLP after copying fitted weights.

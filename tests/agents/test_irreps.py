@@ -1,6 +1,6 @@
 """agents.equivariant.irreps: real irreps, regular and field representations of finite groups, numpy only.
 
-What is proven, for every element of C1, C2, D1..D8, O, I, Oh, Ih: each irrep is an orthogonal
+What is tested, for every element of C1, C2, D1..D8, O, I, Oh, Ih: each irrep is an orthogonal
 homomorphism, the characters are orthonormal and complete (one irrep per conjugacy class, sum of d^2 =
 |G|), the regular representation is the left multiplication and its change of basis block-diagonalizes
 it into the listed irreps, every field kind decomposes exactly; the construction is deterministic (also

@@ -1,6 +1,6 @@
 """The numpy irreps (agents.equivariant.irreps) against escnn's, where escnn is installed.
 
-What is proven, for C1, C2, D1..D8, O, I, Oh, Ih: with elements matched through their matrices, the same
+What is tested, for C1, C2, D1..D8, O, I, Oh, Ih: with elements matched through their matrices, the same
 irreps up to a change of basis (equal characters, one-to-one), the same multiplicities of every irrep
 in every field kind and in the regular representation, and the same regular representation (escnn's
 permutations are numpy's, relabelled).
