@@ -106,11 +106,26 @@ def test_component_equivariance_every_element(case, kind):
     assert worst < 1e-4
 
 
+def _is_permutation(m: torch.Tensor) -> bool:
+    """Zeros and ones only, exactly one 1 in every row and every column."""
+    ones = m == 1
+    return bool((ones | (m == 0)).all() and (ones.sum(0) == 1).all() and (ones.sum(1) == 1).all())
+
+
 def test_latent_rep_is_permutation(case):
     _, spaces, mats = case
     for _, _, L in mats:
-        assert set(torch.unique(L).tolist()) <= {0.0, 1.0}
-        assert torch.allclose(L.sum(0), torch.ones(L.shape[0]))
+        assert _is_permutation(L)
+
+
+def test_the_permutation_check_rejects_what_is_not_one() -> None:
+    """The control of the check above (zeros and ones summing to one per column would pass the first)."""
+    assert _is_permutation(torch.eye(3)[[2, 0, 1]])
+    for bad in ([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]],  # two ones in a row, an empty row
+                [[0.5, 0.5], [0.5, 0.5]],  # rows and columns sum to one, no entry is one
+                [[-1.0, 0.0], [0.0, 1.0]],  # a signed permutation is not a permutation
+                [[1.0, 0.0], [0.0, 1.0 + 1e-7]]):
+        assert not _is_permutation(torch.tensor(bad)), bad
 
 
 def test_nonequivariant_map_is_detected(case):

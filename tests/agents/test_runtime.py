@@ -17,7 +17,8 @@ from agents import runtime
 ROOT = Path(__file__).resolve().parents[2]
 
 # What a process's settings look like from outside torch: numpy's denormals, torch's thread count, and
-# whether a 64 MiB numpy array is served by mmap (glibc's default) or from the heap (freed memory kept).
+# glibc's two allocator settings: whether a 64 MiB numpy array is served by mmap (the default) or from the
+# heap, and whether the heap keeps it once freed (the default trims the heap top back to the kernel).
 _PROBE = textwrap.dedent("""
     import ctypes, json, numpy as np, torch
 
@@ -28,12 +29,16 @@ _PROBE = textwrap.dedent("""
     def probe():
         libc = ctypes.CDLL(None)
         libc.mallinfo2.restype = MallInfo2
-        before = libc.mallinfo2().hblkhd
+        before = libc.mallinfo2()
         big = np.ones(8 * 2**20)  # 64 MiB
-        mmapped = libc.mallinfo2().hblkhd - before >= big.nbytes
+        n = big.nbytes
+        mmapped = libc.mallinfo2().hblkhd - before.hblkhd >= n
         del big
+        # The heap still holds the freed block (it grew by n, less the free space its top already had).
+        kept = libc.mallinfo2().arena - before.arena >= n // 2
         return {"threads": torch.get_num_threads(), "denormal": float((np.array([1e-310]) * 1)[0]),
-                "smallest_subnormal": float(np.finfo(np.float64).smallest_subnormal), "mmapped": bool(mmapped)}
+                "smallest_subnormal": float(np.finfo(np.float64).smallest_subnormal), "mmapped": bool(mmapped),
+                "kept": bool(kept)}
 """)
 
 
@@ -90,20 +95,26 @@ def test_building_running_saving_and_loading_an_agent_changes_no_process_setting
     """)
     assert got["threads"] == 3
     assert got["denormal"] > 0 and got["smallest_subnormal"] > 0  # numpy's float64 denormals untouched
-    assert got["mmapped"]  # glibc's allocator left alone
+    assert got["mmapped"] and not got["kept"]  # glibc's allocator left alone
     assert out == "" and err == ""  # nothing printed, no warning
 
 
 @needs_glibc
 def test_configure_applies_every_setting_and_reports_it() -> None:
-    """The control of the test above: the same probe sees each setting once ``configure`` applies it."""
+    """The control of the test above: the same probe sees each setting once ``configure`` applies it, and
+    tells the allocator's two settings apart (a planted half of them: no mmap, but the heap is trimmed)."""
     got, _, _ = _run("""
         from agents import runtime
         applied = runtime.configure(threads=2)
         print(json.dumps({**probe(), "settings": applied, "now": runtime.settings()}))
     """)
-    assert got["threads"] == 2 and got["denormal"] == 0.0 and not got["mmapped"]
+    assert got["threads"] == 2 and got["denormal"] == 0.0 and not got["mmapped"] and got["kept"]
     assert got["settings"] == got["now"] == {"threads": 2, "flush_denormal": True, "keep_freed_memory": True}
+    half, _, _ = _run("""
+        ctypes.CDLL(None).mallopt(-4, 0)  # M_MMAP_MAX = 0 without raising M_TRIM_THRESHOLD
+        print(json.dumps(probe()))
+    """)
+    assert not half["mmapped"] and not half["kept"]
 
 
 def test_configure_leaves_numpy_quiet() -> None:
@@ -136,7 +147,7 @@ def test_keep_freed_memory_can_be_switched_off_by_the_environment(monkeypatch: p
     """)], capture_output=True, text=True, cwd=ROOT, timeout=300,
         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "GMDP_KEEP_FREED_MEMORY": "0"})
     got = json.loads(r.stdout.splitlines()[-1])
-    assert got["mmapped"] and got["settings"]["keep_freed_memory"] is False
+    assert got["mmapped"] and not got["kept"] and got["settings"]["keep_freed_memory"] is False
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])

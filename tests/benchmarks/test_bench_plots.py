@@ -151,6 +151,10 @@ def test_steps_to_80_only_when_something_was_learned(tmp_path: Path) -> None:
 
 def test_report_table_from_store(tmp_path: Path) -> None:
     df = _frame(n_seeds=2)
+    # eq-tdmpc-O reaches 90% of its final return in A-v0 at 2,000 steps, so that its steps to 80% is neither
+    # the first nor the last eval step (tdmpc never reaches 80% of eq-tdmpc-O's best there).
+    eq_a = (df.label == "eq-tdmpc-O") & (df.env == ENVS[0])
+    df.loc[eq_a & (df.env_step == 2000), "return"] = 0.9 * df.loc[eq_a & (df.env_step == 3000), "return"].to_numpy()
     for (label, algo, env, seed), g in df.groupby(["label", "algo", "env", "seed"]):
         f = RunFiles(tmp_path / f"{label}_{env.replace('/', '_')}_{seed}")
         f.dir.mkdir()
@@ -162,12 +166,20 @@ def test_report_table_from_store(tmp_path: Path) -> None:
             f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0)
     text = report.render(tmp_path, reps=100, seed=0)
     assert f"## {ENVS[0]}" in text and f"## {ENVS[1]}" in text
-    row = next(ln for ln in text.splitlines() if ln.startswith("| eq-tdmpc-O"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[1] == "2 (2/0)" and cells[2] == "3,000" and cells[6] == "1:02:05" and cells[7] == "12.5"
-    assert cells[8] == "1,200"
-    # the best algorithm reaches 80% of the best final score at the latest at its last eval
-    assert cells[5] in ("1,000", "2,000", "3,000")
+    section = text.split(f"## {ENVS[1]}")[0]
+    cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
+             for ln in section.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
+    eq = cells["eq-tdmpc-O"]
+    assert eq[1] == "2 (2/0)" and eq[2] == "3,000" and eq[6] == "1:02:05" and eq[7] == "12.5" and eq[8] == "1,200"
+    # Score and steps to 80%, from the stored evaluations: episode mean per seed, then the seed mean.
+    ev = report.load(tmp_path)
+    curve = ev[ev.env == ENVS[0]].groupby(["label", "env_step", "seed"])["score"].mean().groupby(
+        ["label", "env_step"]).mean()
+    final = curve.xs(3000, level="env_step")
+    reached = curve[curve >= report.THRESHOLD * final.max()].reset_index()
+    assert reached["label"].tolist() == ["eq-tdmpc-O"] * 2 and reached["env_step"].min() == 2000
+    assert eq[3].startswith(f"{final['eq-tdmpc-O']:.3f} [") and eq[5] == "2,000"
+    assert cells["tdmpc"][3].startswith(f"{final['tdmpc']:.3f} [") and cells["tdmpc"][5] == "—"
     t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
     assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]
 

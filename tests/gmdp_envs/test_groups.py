@@ -150,11 +150,23 @@ def test_finite_group_validation() -> None:
         FiniteGroup("bad", np.stack([np.eye(2), np.diag([1.0, -1.0]), np.diag([-1.0, 1.0])])).cayley_table()
 
 
+def _is_signed_permutation(m: np.ndarray) -> bool:
+    """Exactly one nonzero in every row and every column, and it is +1 or -1: abs(m) is a permutation matrix."""
+    a = np.abs(m)
+    return bool(np.all((a == 0) | (a == 1)) and np.all(a.sum(0) == 1) and np.all(a.sum(1) == 1))
+
+
 def test_signed_permutation_elements_are_exact() -> None:
-    """Quarter turns and the cube group are exact integer matrices (no 6e-17 residue to pollute exactness tests)."""
+    """Quarter turns and the cube group are exact signed permutations (no 6e-17 residue to pollute exactness
+    tests); the control: matrices that are not signed permutations fail the same check."""
     for name, dim in [("D4", 2), ("C4", 2), ("D2", 2), ("O", 3), ("Oh", 3), ("T", 3)]:
         el = finite_group(name, dim).elements
-        np.testing.assert_array_equal(el, np.round(el))
+        assert all(_is_signed_permutation(g) for g in el), name
+    assert not any(_is_signed_permutation(np.array(m)) for m in (
+        [[1.0, 1.0], [0.0, -1.0]],  # integer and invertible, two nonzeros in a row
+        [[1.0, -1.0], [0.0, 0.0]],  # one +-1 in each column (column sums pass), an empty row
+        [[0.0, 1.0], [1.0, 6e-17]],  # a rounding residue
+        [[np.sqrt(0.5), -np.sqrt(0.5)], [np.sqrt(0.5), np.sqrt(0.5)]]))  # an eighth turn
     np.testing.assert_array_equal(finite_group("C4", 2).elements[1], [[0.0, -1.0], [1.0, 0.0]])
     assert not np.any(np.signbit(finite_group("D4", 2).elements) & (finite_group("D4", 2).elements == 0))
 
