@@ -1,4 +1,5 @@
-# One entry point: `make test` (setup + pytest), `make demo` (small benchmark sweep + plots + report).
+# One entry point: `make test` (setup + pytest; `make test-fast` leaves out the slow tests), `make demo`
+# (small benchmark sweep + plots + report).
 PY        ?= python3
 VENV      ?= .venv
 VPY       := $(VENV)/bin/python
@@ -6,7 +7,7 @@ STAMP     := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
 APT_PKGS  := gfortran g++ libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 
-.PHONY: setup sysdeps test test-numpy2 demo bench clean
+.PHONY: setup sysdeps test test-fast test-numpy2 demo bench clean
 
 setup: $(STAMP)
 
@@ -39,6 +40,10 @@ $(STAMP): pyproject.toml | sysdeps
 
 test: setup
 	$(VPY) -m pytest -q
+
+# The suite without the tests marked slow (pyproject's `slow` marker): for the edit-test loop. CI runs `make test`.
+test-fast: setup
+	$(VPY) -m pytest -q -m "not slow"
 
 # The agents as `pip install ".[agents,bench]"` gives them, without escnn: a second venv with numpy >= 2
 # (nothing to compile) runs the equivariant agents' tests (those needing escnn skip), SAC's (SB3) and an

@@ -3,7 +3,7 @@ with explicit noise, losses and gradients), read the live parameters, compile a 
 keep checkpoints plain state dicts and resume exactly; escnn falls back to eager and says so.
 
 Compiling is the cost here (tens of seconds per graph on a loaded 2-core machine): the networks are tiny,
-each agent is built once per module, and the equivariant cases are marked slow.
+each agent is built once per module, and the tests that compile are marked slow.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ TINY = dict(enc_dim=16, mlp_dim=24, latent_dim=8, num_samples=24, num_elites=6, 
             mixture_coef=0.25, batch_size=16, seed_steps=10, seed_updates=1, std_schedule_steps=20,
             horizon_schedule_steps=20, max_buffer_size=10_000)
 CASES = [
-    pytest.param(("tdmpc", ENV_2D, {}), id="tdmpc"),
+    pytest.param(("tdmpc", ENV_2D, {}), id="tdmpc", marks=pytest.mark.slow),
     pytest.param(("eq-tdmpc", ENV_2D, {"group": "D4", "backend": "fourier"}), id="eq-D4-fourier",
                  marks=pytest.mark.slow),
     pytest.param(("eq-tdmpc", ENV_3D, {"group": "O", "backend": "fourier"}), id="eq-O-fourier",
@@ -166,6 +166,7 @@ def test_compiled_update_losses_and_gradients_equal_eager(compiled_agent) -> Non
     assert all(stats[k]["graphs"] == 1 for k in ("targets", "losses", "pi_loss"))
 
 
+@pytest.mark.slow
 def test_compiled_run_graph_count_plain_checkpoint_and_resume(tmp_path) -> None:
     """Through the whole horizon schedule a run compiles one value graph per horizon and one per update
     function, and dynamo compiles nothing else (no recompiles); the checkpoint is a plain state dict, and

@@ -147,21 +147,25 @@ def test_eval_every_is_rounded_to_the_action_repeat_with_a_note(caplog: pytest.L
     assert run.eval_every == 250  # the repeat of the resolved config counts
 
 
-def test_help_and_list_via_console_script() -> None:
-    env = dict(os.environ)
-    exe = [sys.executable, "-m", "benchmarks.cli"]
-    for cmd in (["--help"], ["run", "--help"], ["status", "--help"], ["plot", "--help"], ["report", "--help"]):
-        r = subprocess.run(exe + cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
-        assert r.returncode == 0 and "usage: gmdp-bench" in r.stdout, (cmd, r.stderr)
-        assert "``" not in r.stdout and ":func:" not in r.stdout, r.stdout  # plain text, not RST
-    r = subprocess.run(exe + ["run", "--help"], capture_output=True, text=True, cwd=ROOT, env=env)
-    assert "--set rule" in r.stdout and "--launcher" in r.stdout
-    r = subprocess.run(exe + ["list"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
-    assert r.returncode == 0, r.stderr
+def test_help_and_list(capsys: pytest.CaptureFixture) -> None:
+    """Every command's --help and ``list``, in-process (argparse exits 0 after the help); the module entry
+    point once in a process of its own."""
+    for cmd in ([], ["run"], ["status"], ["plot"], ["report"]):
+        assert _exit_code([*cmd, "--help"]) == 0, cmd
+        out = capsys.readouterr().out
+        assert out.startswith("usage: gmdp-bench") and f"usage: gmdp-bench {' '.join(cmd)}".strip() in out, cmd
+        assert "``" not in out and ":func:" not in out, out  # plain text, not RST
+        if cmd == ["run"]:
+            assert "--set rule" in out and "--launcher" in out
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
     for needle in (ENV3D, "GMDP/PointMass2D-v0", "O(3)", "Ih", "D4", "tdmpc", "eq-tdmpc", "smoke", "paper",
                    "tdmpc-aug (takes a group", "sac-aug (takes a group"):
-        assert needle in r.stdout
-    assert "  sac\n" in r.stdout  # plain sac takes none
+        assert needle in out
+    assert "  sac\n" in out  # plain sac takes none
+    r = subprocess.run([sys.executable, "-m", "benchmarks.cli", "--help"], capture_output=True, text=True,
+                       cwd=ROOT, env=dict(os.environ), timeout=120)
+    assert r.returncode == 0 and r.stdout.startswith("usage: gmdp-bench"), r.stderr
 
 
 def test_status_plot_report_on_missing_dir(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -53,6 +53,7 @@ def sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_sweep_logs_one_line_per_eval_and_per_run(sweep: Path) -> None:
     # --progress never (as when stderr is a log file): no bars, but every eval and every finished run
     log = (sweep.parent / "stderr.log").read_text().splitlines()
@@ -67,6 +68,7 @@ def test_sweep_logs_one_line_per_eval_and_per_run(sweep: Path) -> None:
     assert sorted(ln.split()[1] for ln in log if ln.split()[:1] == ["done"]) == sorted(runs)
 
 
+@pytest.mark.slow
 def test_sweep_store_contents(sweep: Path) -> None:
     runs = benchmarks.load_runs(sweep)
     assert len(runs) == 4 and set(runs["status"]) == {"done"}
@@ -97,6 +99,7 @@ def test_sweep_store_contents(sweep: Path) -> None:
     assert {"consistency_loss", "steps_per_s"} <= set(train)
 
 
+@pytest.mark.slow
 def test_rerun_skips_done_runs(sweep: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in sweep.glob("*/eval.csv")}
     r = bench("run", "--algos", "eq-tdmpc:O,tdmpc", "--envs", ENV3D, "--seeds", "2", "--out", str(sweep), *TINY)
@@ -104,6 +107,7 @@ def test_rerun_skips_done_runs(sweep: Path) -> None:
     assert before == {p: p.stat().st_mtime_ns for p in sweep.glob("*/eval.csv")}
 
 
+@pytest.mark.slow
 def test_status(sweep: Path) -> None:
     r = bench("status", str(sweep))
     assert r.returncode == 0, r.stderr
@@ -112,6 +116,7 @@ def test_status(sweep: Path) -> None:
     assert "total: 4 done" in r.stdout
 
 
+@pytest.mark.slow
 def test_plot(sweep: Path, tmp_path: Path) -> None:
     out = tmp_path / "plots"
     r = bench("plot", str(sweep), "--out", str(out), "--reps", "200")
@@ -127,6 +132,7 @@ def test_plot(sweep: Path, tmp_path: Path) -> None:
     assert r.returncode == 0 and {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
+@pytest.mark.slow
 def test_report(sweep: Path) -> None:
     r = bench("report", str(sweep), "--reps", "200")
     assert r.returncode == 0, r.stderr[-3000:]
@@ -142,6 +148,7 @@ def test_report(sweep: Path) -> None:
         assert cells[9].endswith("(O)" if row.startswith("| eq-tdmpc-O") else "(I)"), cells[9]
 
 
+@pytest.mark.slow
 def test_eq_tdmpc_with_the_fourier_backend(tmp_path: Path) -> None:
     """``gmdp-bench run --algos eq-tdmpc:O --set backend=fourier``: the sweep that needs no escnn (numpy 2)."""
     out = tmp_path / "fourier"
@@ -202,6 +209,7 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
                                   pd.read_csv(ref_run / "train.csv")[cols])
 
 
+@pytest.mark.slow
 def test_threads_flag_is_the_thread_count_a_run_trains_with(tmp_path: Path) -> None:
     """--threads 2 with a preset that once set one thread itself (smoke): the run trains with 2 torch threads."""
     r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", "smoke",
@@ -356,16 +364,20 @@ def test_nan_loss_in_log_fails_the_run(tmp_path: Path, monkeypatch: pytest.Monke
     assert not (tmp_path / rs.run_id / "eval.csv").exists()
 
 
-def test_locked_run_is_left_alone(tmp_path: Path) -> None:
+def test_locked_run_is_left_alone(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """The CLI in-process; its worker is a process of its own, which finds the lock held here."""
+    from benchmarks.cli import main
+
     (rs,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 400, 400, 1)
     run_dir = tmp_path / rs.run_id
     run_dir.mkdir(parents=True)
     RunFiles(run_dir).write_meta({"status": "running", "marker": "other sweep"})
     with RunLock(run_dir):  # as if a second sweep were training this run right now
-        r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", "smoke",
-                  "--steps", "400", "--eval-every", "400", "--eval-episodes", "1", "--progress", "never")
-    assert r.returncode == 0, r.stderr
-    assert "1 locked" in r.stdout and "another process is running it" in r.stderr
+        code = main(["run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", "smoke",
+                     "--steps", "400", "--eval-every", "400", "--eval-episodes", "1", "--progress", "never"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "1 locked" in out and "another process is running it" in err
     assert RunFiles(run_dir).read_meta() == {"status": "running", "marker": "other sweep"}
     assert sorted(p.name for p in run_dir.iterdir()) == [".lock", "run.json"]
 
