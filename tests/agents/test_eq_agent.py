@@ -222,7 +222,9 @@ def test_built_counts_match_plan_and_are_logged_at_info(capsys, caplog, backend)
     assert agent.config.group == "D4"
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+# escnn expands its weights from their bases in every training forward (~2.5 s per update on a loaded
+# 2-core machine): its 200 updates are slow.
+@pytest.mark.parametrize("backend", [pytest.param("escnn", marks=[needs_escnn, pytest.mark.slow]), "fourier"])
 def test_losses_go_down_on_fixed_buffer(backend):
     env = gym.make(ENV_2D)
     agent = _make(env, "D4", backend=backend)

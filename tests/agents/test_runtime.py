@@ -81,7 +81,8 @@ _AGENT_RUNS = {
 
 
 @needs_glibc
-@pytest.mark.parametrize("algo", sorted(_AGENT_RUNS))
+@pytest.mark.parametrize("algo", [pytest.param(a, marks=pytest.mark.slow) if a == "eq-tdmpc" else a
+                                  for a in sorted(_AGENT_RUNS)])  # the icosahedral escnn agent: ~40 s loaded
 def test_building_running_saving_and_loading_an_agent_changes_no_process_setting(tmp_path: Path, algo) -> None:
     path = str(tmp_path / "a.pt")
     got, out, err = _run(f"""

@@ -148,8 +148,8 @@ def test_eval_every_is_rounded_to_the_action_repeat_with_a_note(caplog: pytest.L
 
 
 def test_help_and_list(capsys: pytest.CaptureFixture) -> None:
-    """Every command's --help and ``list``, in-process (argparse exits 0 after the help); the module entry
-    point once in a process of its own."""
+    """Every command's --help and ``list``, in-process (argparse exits 0 after the help). The module entry
+    point runs in processes of its own in the damaged-run test below and in tests/benchmarks/test_bench_sweep.py."""
     for cmd in ([], ["run"], ["status"], ["plot"], ["report"]):
         assert _exit_code([*cmd, "--help"]) == 0, cmd
         out = capsys.readouterr().out
@@ -163,9 +163,6 @@ def test_help_and_list(capsys: pytest.CaptureFixture) -> None:
                    "tdmpc-aug (takes a group", "sac-aug (takes a group"):
         assert needle in out
     assert "  sac\n" in out  # plain sac takes none
-    r = subprocess.run([sys.executable, "-m", "benchmarks.cli", "--help"], capture_output=True, text=True,
-                       cwd=ROOT, env=dict(os.environ), timeout=120)
-    assert r.returncode == 0 and r.stdout.startswith("usage: gmdp-bench"), r.stderr
 
 
 def test_status_plot_report_on_missing_dir(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
