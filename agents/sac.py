@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import random
 import time
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +20,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from agents import checkpoint
+from agents import checkpoint, trainer
 from agents.config import RunConfig, config_from_dict
-from agents.tdmpc.agent import check_spaces, env_snapshot, max_episode_steps, restore_env_snapshot
+from agents.params import param_counts
 
 CHECKPOINT_FORMAT = 2  # 1: SB3's model zip and replay-buffer pickle (refused: reading them runs pickle)
 # The arrays of SB3's ReplayBuffer (and of its subclasses); the first len(buffer) rows are saved.
@@ -175,11 +174,10 @@ class SAC:
             raise ValueError(f"config must be a SACConfig, got {type(config).__name__}")
         config.validate()
         self.config = config
-        self.obs_dim, self.act_dim = check_spaces(env)
-        self._max_episode_steps = max_episode_steps(env)
+        self.obs_dim, self.act_dim = trainer.check_spaces(env)
+        self._max_episode_steps = trainer.max_episode_steps(env)
         self._env_entry = checkpoint.env_entry(env)  # how agents.load(path) makes this env again
-        self._env_ref: Any = None
-        self._needs_restore = False
+        self._link = trainer.EnvLink()  # the env SB3 trains in, as training left it
         self._episode: dict[str, Any] = {"obs": None, "rewards": [], "env_rng_state": None, "env_snapshot": None}
         caller = _global_rng_state()
         try:
@@ -187,7 +185,7 @@ class SAC:
             self._rng = _global_rng_state()  # the model's RNG stream (SB3 seeded the globals)
         finally:
             _set_global_rng_state(caller)
-        self._env_ref = weakref.ref(env)
+        self._link.bind(env)
 
     def _new_model(self, env: gym.Env) -> Any:
         from stable_baselines3 import SAC as SB3SAC
@@ -228,8 +226,7 @@ class SAC:
 
     def _attach(self, env: gym.Env) -> None:
         """Point SB3 at ``env`` and, if it is not the env training left, restore the running episode."""
-        same = self._env_ref is not None and self._env_ref() is env
-        if same and not self._needs_restore:
+        if self._link.is_current(env):
             return
         from stable_baselines3.common.monitor import Monitor
 
@@ -238,7 +235,7 @@ class SAC:
         ep = self._episode
         if ep["obs"] is not None:
             inner.reset(options={"state": ep["obs"].numpy()})
-            restore_env_snapshot(inner, ep["env_snapshot"])
+            trainer.restore_env_snapshot(inner, ep["env_snapshot"])
             limit = _find_wrapper(inner, gym.wrappers.TimeLimit)
             if limit is not None:
                 limit._elapsed_steps = len(ep["rewards"])  # so that truncation comes at the same step
@@ -250,8 +247,7 @@ class SAC:
             self.model._last_obs = None  # SB3 resets at the start of the next learn
         if ep["env_rng_state"] is not None:
             env.unwrapped.np_random.bit_generator.state = ep["env_rng_state"]
-        self._env_ref = weakref.ref(env)
-        self._needs_restore = False
+        self._link.bind(env)
 
     def learn(self, env: gym.Env, n_env_steps: int, log: Callable[[dict], None] | None = None) -> None:
         """Train for ``n_env_steps`` more environment steps, continuing the running episode."""
@@ -308,7 +304,7 @@ class SAC:
             "obs": None if last is None else torch.as_tensor(np.asarray(last[0], dtype=np.float32)),
             "rewards": [] if mon is None else [float(r) for r in mon.rewards],
             "env_rng_state": env.unwrapped.np_random.bit_generator.state,
-            "env_snapshot": None if last is None else env_snapshot(env),  # exact resume: obs is float32
+            "env_snapshot": None if last is None else trainer.env_snapshot(env),  # exact resume: obs is float32
         }
 
     def act(self, obs: Any, eval_mode: bool = True, first_step: bool = False) -> np.ndarray:
@@ -324,29 +320,12 @@ class SAC:
 
     def evaluate(self, env: gym.Env, n_episodes: int, seed: int) -> list[float]:
         """Returns of ``n_episodes`` full episodes with the deterministic policy (env seeds seed, seed+1, ...)."""
-        if n_episodes < 1:
-            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
-        if self._env_ref is not None and self._env_ref() is env:
-            self._needs_restore = True
-        returns = []
-        for i in range(n_episodes):
-            obs, _ = env.reset(seed=int(seed) + i)
-            ret, steps, done = 0.0, 0, False
-            while not done:
-                obs, r, terminated, truncated, _ = env.step(self.act(obs, eval_mode=True))
-                ret += float(r)
-                steps += 1
-                done = terminated or truncated or steps >= self._max_episode_steps
-            returns.append(ret)
-        return returns
+        return trainer.evaluate(env, lambda obs, first: self.act(obs, eval_mode=True), n_episodes, seed,
+                                max_steps=self._max_episode_steps, link=self._link)
 
     def param_counts(self) -> dict[str, int]:
         """Trainable parameters of the actor and the twin critic (targets excluded), and their total."""
-        pol = self.model.policy
-        counts = {"actor": sum(p.numel() for p in pol.actor.parameters()),
-                  "critic": sum(p.numel() for p in pol.critic.parameters())}
-        counts["total"] = counts["actor"] + counts["critic"]
-        return counts
+        return param_counts({"actor": self.model.policy.actor, "critic": self.model.policy.critic})
 
     def save(self, path: str | Path) -> None:
         """Save networks, optimizers, entropy coefficient, counters, replay buffer, running episode and RNG
@@ -403,7 +382,7 @@ class SAC:
             _set_global_rng_state(caller)
         agent._episode = ckpt["episode"]
         agent._rng = ckpt["rng"]
-        agent._needs_restore = True  # the next learn() restores the saved episode into its env
+        agent._link.stale = True  # the next learn() restores the saved episode into its env
         return agent
 
     def __repr__(self) -> str:

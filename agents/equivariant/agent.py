@@ -31,6 +31,7 @@ from torch import nn
 
 from agents import DEFAULT_PRESET
 from agents.groups import require_symmetry, resolve_group
+from agents.params import count_params
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC
 from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
@@ -136,7 +137,7 @@ class EqTDMPC(TDMPC):
         Cheap even at preset ``paper`` with the icosahedral group: only the widths are searched.
         """
         from agents.config import resolve_config
-        from agents.tdmpc.agent import check_spaces
+        from agents.trainer import check_spaces
 
         config = resolve_config(cls.config_class, cls.PRESETS, preset, overrides)
         config.validate()
@@ -221,9 +222,9 @@ class EqTDMPC(TDMPC):
         s = math.sqrt(sp.order)
         out: dict[str, dict[str, Any]] = {}
         for key in COMPONENTS:
-            ref = _n_params(reference[key])
+            ref = count_params(reference[key])
             if not getattr(c, _FLAG[key]):
-                out[key] = {"equivariant": False, "hidden_fields": (), "tdmpc": ref, "eq_tdmpc": _n_params(plain[key])}
+                out[key] = {"equivariant": False, "hidden_fields": (), "tdmpc": ref, "eq_tdmpc": count_params(plain[key])}
                 continue
             kind = COMPONENT_KINDS[key]
             count = component_count_fn(kind, sp)
@@ -260,7 +261,7 @@ class EqTDMPC(TDMPC):
             lines = [f"eq-tdmpc: group {eq['name']} (|G|={sp.order}), backend {c.backend}, latent "
                      f"{sp.latent_fields} regular fields = {latent_dim} dims (tdmpc: {c.latent_dim})"]
             for key, p in comp_plan.items():
-                n, ref = _n_params(components[key]), p["tdmpc"]
+                n, ref = count_params(components[key]), p["tdmpc"]
                 desc = f"{list(p['hidden_fields'])} regular fields" if p["equivariant"] else "plain"
                 lines.append(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
             logger.info("\n".join(lines))
@@ -301,7 +302,3 @@ class EqTDMPC(TDMPC):
             mats = torch.as_tensor(self._setup_equivariance()["rho_act"], dtype=torch.float32)
             self._act_transforms_cache = mats.to(self.device)
         return self._act_transforms_cache
-
-
-def _n_params(module: nn.Module) -> int:
-    return int(sum(p.numel() for p in module.parameters()))

@@ -1,4 +1,7 @@
-"""The TD-MPC agent (Hansen, Wang, Su, ICML 2022, v1): training loop, update, save/load.
+"""The TD-MPC agent (Hansen, Wang, Su, ICML 2022, v1): planning, the TOLD update, its checkpoint.
+
+The env loop, evaluation and exact-resume bookkeeping are :mod:`agents.trainer`'s (``self.trainer``);
+this class supplies the trainer's hooks (the action of a training step, what a transition triggers).
 
 Subclasses (the equivariant agent) override only:
 
@@ -18,8 +21,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import logging
-import time
-import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
@@ -30,9 +31,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents import checkpoint
+from agents import checkpoint, trainer
 from agents.config import config_from_dict
 from agents.groups import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
+from agents.params import param_counts
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
 from agents.tdmpc.compiled import CompiledFn
@@ -42,37 +44,6 @@ from agents.tdmpc.planner import PlanNoise, estimate_value, linear_schedule, num
 
 CHECKPOINT_FORMAT = 1
 log = logging.getLogger(__name__)
-
-
-def check_spaces(env: gym.Env) -> tuple[int, int]:
-    """(obs_dim, act_dim) of a flat Box observation space and a Box(-1, 1) action space."""
-    obs_space, act_space = env.observation_space, env.action_space
-    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
-        raise ValueError(f"observation space must be a flat Box, got {obs_space}")
-    if not isinstance(act_space, gym.spaces.Box) or len(act_space.shape) != 1:
-        raise ValueError(f"action space must be a flat Box, got {act_space}")
-    if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
-        raise ValueError(f"action space must be Box(-1, 1) (rescale it with gymnasium's RescaleAction), got {act_space}")
-    return int(obs_space.shape[0]), int(act_space.shape[0])
-
-
-def max_episode_steps(env: gym.Env) -> int:
-    """Episode length in environment steps (the env's spec, else dm_control's 1000)."""
-    spec = getattr(env, "spec", None)
-    n = getattr(spec, "max_episode_steps", None) if spec is not None else None
-    return int(n) if n else 1000
-
-
-def env_snapshot(env: gym.Env) -> dict[str, Tensor] | None:
-    """The env's exact (float64) simulator state as tensors, if it offers one (``get_snapshot``), else None."""
-    get = getattr(env.unwrapped, "get_snapshot", None)
-    return None if get is None else {k: torch.as_tensor(v) for k, v in get().items()}
-
-
-def restore_env_snapshot(env: gym.Env, snapshot: dict[str, Tensor] | None) -> None:
-    """Put an :func:`env_snapshot` back (the float32 observation an episode is restored from rounds it)."""
-    if snapshot is not None and hasattr(env.unwrapped, "set_snapshot"):
-        env.unwrapped.set_snapshot({k: v.numpy() for k, v in snapshot.items()})
 
 
 class TDMPC:
@@ -96,11 +67,10 @@ class TDMPC:
         config.validate()
         self.config = config
         self.device = torch.device(config.device)
-        self.obs_dim, self.act_dim = check_spaces(env)
+        self.obs_dim, self.act_dim = trainer.check_spaces(env)
         self.env_spec_id = getattr(getattr(env, "spec", None), "id", None)
         self._env_entry = checkpoint.env_entry(env)  # how agents.load(path) makes this env again
         self.symmetry = getattr(env.unwrapped, "symmetry", None)
-        self._max_episode_steps = max_episode_steps(env)
 
         # Initialize the networks from the seed without touching torch's global RNG for the caller.
         with torch.random.fork_rng(devices=[]):
@@ -122,20 +92,10 @@ class TDMPC:
         self._gen = torch.Generator().manual_seed(int(seeds[0]))
         self._act_gen = torch.Generator().manual_seed(int(seeds[1]))
 
-        self.env_steps = 0  # environment steps trained (counting action repeat)
-        self.agent_steps = 0  # agent steps (one plan each): the unit of seed_steps and the schedules
+        self.trainer = trainer.Trainer(env, config.action_repeat, config.seed)  # env loop, counters, episode
         self.n_updates = 0
-        self._episode_index = 0
-        # Current training episode: obs (None between episodes), env steps into it, return so far.
-        self._obs: np.ndarray | None = None
-        self._ep_step = 0
-        self._ep_return = 0.0
-        self._prev_mean: torch.Tensor | None = None
-        self._act_prev_mean: torch.Tensor | None = None
-        self._env_rng_state: dict | None = None
-        self._env_ref: Any = None
-        self._env_snapshot: dict[str, Tensor] | None = None  # exact (float64) simulator state, if the env has one
-        self._needs_restore = False
+        self._prev_mean: torch.Tensor | None = None  # the planner's warm start in the training episode
+        self._act_prev_mean: torch.Tensor | None = None  # ... and in calls of act
         self._last_metrics: dict[str, float] = {}
 
         # The hot paths: the eager functions, or (compile=True) the same functions under torch.compile.
@@ -402,21 +362,50 @@ class TDMPC:
         self.model_target.train()
         self.model_target.eval()
 
-    # ----------------------------------------------------------------- training loop
-    def _attach(self, env: gym.Env) -> None:
-        """Make ``env`` continue the saved episode if it is not the env training last left as it was."""
-        same = self._env_ref is not None and self._env_ref() is env
-        if same and not self._needs_restore:
-            state = env.unwrapped.np_random.bit_generator.state
-            if self._env_rng_state is None or state == self._env_rng_state:
-                return
-        if self._obs is not None:  # mid-episode: start the env at exactly the saved state
-            env.reset(options={"state": self._obs})
-            restore_env_snapshot(env, self._env_snapshot)
-        if self._env_rng_state is not None:
-            env.unwrapped.np_random.bit_generator.state = self._env_rng_state
-        self._env_ref = weakref.ref(env)
-        self._needs_restore = False
+    # ----------------------------------------------------------------- the trainer's hooks
+    @property
+    def env_steps(self) -> int:
+        """Environment steps trained so far (counting action repeat)."""
+        return self.trainer.env_steps
+
+    @env_steps.setter
+    def env_steps(self, n: int) -> None:
+        self.trainer.env_steps = int(n)
+
+    @property
+    def agent_steps(self) -> int:
+        """Agent steps trained so far (one plan each): the unit of ``seed_steps`` and the schedules."""
+        return self.trainer.agent_steps
+
+    def train_action(self, obs: np.ndarray, first: bool) -> np.ndarray:
+        """The action of a training step: uniform random while seeding, else planned (warm-started in the episode)."""
+        if first:
+            self._prev_mean = None
+        if self.agent_steps < self.config.seed_steps:
+            a = torch.rand(self.act_dim, generator=self._gen) * 2 - 1
+        else:
+            a, self._prev_mean = self._plan(obs, False, None if first else self._prev_mean, self._gen)
+        return a.numpy().astype(np.float32)
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
+                terminated: bool, first: bool) -> list[dict[str, float]]:
+        """Store the transition, then update once (``seed_updates`` times when seeding has just ended)."""
+        c = self.config
+        self.buffer.add(obs, action, reward, next_obs, terminated, first)
+        if self.agent_steps < c.seed_steps or not self.buffer.can_sample():
+            return []
+        n = 1
+        if self.agent_steps == c.seed_steps and c.seed_steps > 0:  # TD-MPC v1 pretrains once seeded
+            n = c.seed_steps if c.seed_updates < 0 else max(c.seed_updates, 1)
+        metrics = []
+        for _ in range(n):
+            self._last_metrics = self.update()
+            metrics.append(self._last_metrics)
+        return metrics
+
+    def schedule_now(self) -> dict[str, float]:
+        """The planning horizon and the planner's std floor at the current agent step."""
+        return {"horizon": self.horizon_now(), "std_floor": self.std_floor_now()}
 
     def learn(self, env: gym.Env, n_env_steps: int, log: Callable[[dict], None] | None = None) -> None:
         """Train for ``n_env_steps`` more environment steps (whole agent steps: may overshoot by < action_repeat).
@@ -424,75 +413,7 @@ class TDMPC:
         Continues exactly where the last call (or the loaded checkpoint) stopped, also mid-episode.
         ``log`` receives a dict at every episode end and every ``log_every`` agent steps.
         """
-        if n_env_steps < 0:
-            raise ValueError(f"n_env_steps must be >= 0, got {n_env_steps}")
-        c = self.config
-        self._attach(env)
-        target = self.env_steps + int(n_env_steps)
-        t_last, steps_last = time.perf_counter(), self.env_steps
-        sums: dict[str, float] = {}
-        n_sums = 0
-
-        def emit(extra: dict[str, Any]) -> None:
-            nonlocal t_last, steps_last, sums, n_sums
-            now = time.perf_counter()
-            row: dict[str, Any] = {"env_step": self.env_steps, "agent_step": self.agent_steps,
-                                   "n_updates": self.n_updates, **extra}
-            row.update({k: v / n_sums for k, v in sums.items()} if n_sums else {})
-            row["horizon"] = self.horizon_now()
-            row["std_floor"] = self.std_floor_now()
-            row["steps_per_s"] = (self.env_steps - steps_last) / max(now - t_last, 1e-9)
-            t_last, steps_last, sums, n_sums = now, self.env_steps, {}, 0
-            if log is not None:
-                log(row)
-
-        while self.env_steps < target:
-            if self._obs is None:  # a new episode; only the very first reset is seeded
-                obs, _ = env.reset(seed=c.seed if self._episode_index == 0 else None)
-                self._obs = np.asarray(obs, dtype=np.float32)
-                self._ep_step, self._ep_return, self._prev_mean = 0, 0.0, None
-            obs, first = self._obs, self._ep_step == 0
-            if self.agent_steps < c.seed_steps:
-                a = torch.rand(self.act_dim, generator=self._gen) * 2 - 1
-            else:
-                a, self._prev_mean = self._plan(obs, False, None if first else self._prev_mean, self._gen)
-            a_np = a.numpy().astype(np.float32)
-
-            reward, terminated, truncated = 0.0, False, False
-            for _ in range(c.action_repeat):
-                next_obs, r, terminated, truncated, _ = env.step(a_np)
-                reward += float(r)
-                self._ep_step += 1
-                self.env_steps += 1
-                if terminated or truncated or self._ep_step >= self._max_episode_steps:
-                    break
-            next_obs = np.asarray(next_obs, dtype=np.float32)
-            self.buffer.add(obs, a_np, reward, next_obs, bool(terminated), first)
-            self._ep_return += reward
-            self.agent_steps += 1
-
-            if self.agent_steps >= c.seed_steps and self.buffer.can_sample():
-                n = 1
-                if self.agent_steps == c.seed_steps and c.seed_steps > 0:  # TD-MPC v1 pretrains once seeded
-                    n = c.seed_steps if c.seed_updates < 0 else max(c.seed_updates, 1)
-                for _ in range(n):
-                    m = self.update()
-                    for k, v in m.items():
-                        sums[k] = sums.get(k, 0.0) + v
-                    n_sums += 1
-                    self._last_metrics = m
-
-            if terminated or truncated or self._ep_step >= self._max_episode_steps:
-                self._episode_index += 1
-                emit({"episode_return": self._ep_return, "episode_length": self._ep_step})
-                self._obs = None
-            else:
-                self._obs = next_obs
-            if c.log_every and self.agent_steps % c.log_every == 0:
-                emit({})
-        self._env_rng_state = env.unwrapped.np_random.bit_generator.state
-        self._env_ref = weakref.ref(env)
-        self._env_snapshot = None if self._obs is None else env_snapshot(env)
+        self.trainer.learn(env, n_env_steps, self, log, self.config.log_every)
 
     def evaluate(self, env: gym.Env, n_episodes: int, seed: int) -> list[float]:
         """Returns of ``n_episodes`` full episodes planned in eval mode (env reset seeds seed, seed+1, ...).
@@ -500,34 +421,21 @@ class TDMPC:
         Uses a generator made from ``seed`` and its own warm-start mean: training is not affected (if
         ``env`` is the training env, the next ``learn`` restores its episode first).
         """
-        if n_episodes < 1:
-            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
-        if self._env_ref is not None and self._env_ref() is env:
-            self._needs_restore = True
         gen = torch.Generator().manual_seed(int(np.random.SeedSequence([int(seed), 1]).generate_state(1)[0]))
-        returns = []
-        for i in range(n_episodes):
-            obs, _ = env.reset(seed=int(seed) + i)
-            prev_mean, ep_step, ep_return, done = None, 0, 0.0, False
-            while not done:
-                a, prev_mean = self._plan(obs, True, prev_mean, gen)
-                a_np = a.numpy().astype(np.float32)
-                for _ in range(self.config.action_repeat):
-                    obs, r, terminated, truncated, _ = env.step(a_np)
-                    ep_return += float(r)
-                    ep_step += 1
-                    done = terminated or truncated or ep_step >= self._max_episode_steps
-                    if done:
-                        break
-            returns.append(ep_return)
-        return returns
+        prev_mean: torch.Tensor | None = None
+
+        def policy(obs: np.ndarray, first: bool) -> np.ndarray:
+            nonlocal prev_mean
+            a, prev_mean = self._plan(obs, True, None if first else prev_mean, gen)
+            return a.numpy().astype(np.float32)
+
+        return trainer.evaluate(env, policy, n_episodes, seed, max_steps=self.trainer.max_episode_steps,
+                                action_repeat=self.config.action_repeat, link=self.trainer.link)
 
     # ----------------------------------------------------------------- bookkeeping, save / load
     def param_counts(self) -> dict[str, int]:
         """Trainable parameters per TOLD component, and their total."""
-        counts = {k: sum(p.numel() for p in self.model.components[k].parameters()) for k in COMPONENTS}
-        counts["total"] = sum(counts.values())
-        return counts
+        return param_counts({k: self.model.components[k] for k in COMPONENTS})
 
     def _state(self) -> dict[str, Any]:
         import agents
@@ -543,17 +451,9 @@ class TDMPC:
             "optim": self.optim.state_dict(),
             "pi_optim": self.pi_optim.state_dict(),
             "buffer": self.buffer.state_dict(),
-            "counters": {"env_steps": self.env_steps, "agent_steps": self.agent_steps,
-                         "n_updates": self.n_updates, "episode_index": self._episode_index},
-            "episode": {
-                "obs": None if self._obs is None else torch.as_tensor(self._obs),
-                "ep_step": self._ep_step,
-                "ep_return": self._ep_return,
-                "prev_mean": self._prev_mean,
-                "act_prev_mean": self._act_prev_mean,
-                "env_rng_state": self._env_rng_state,
-                "env_snapshot": self._env_snapshot,
-            },
+            "counters": {**self.trainer.counters(), "n_updates": self.n_updates},
+            "episode": {**self.trainer.episode(), "prev_mean": self._prev_mean,
+                        "act_prev_mean": self._act_prev_mean},
             "rng": {"train": self._gen.get_state(), "act": self._act_gen.get_state()},
         }
 
@@ -571,19 +471,13 @@ class TDMPC:
         self.optim.load_state_dict(ckpt["optim"])
         self.pi_optim.load_state_dict(ckpt["pi_optim"])
         self.buffer.load_state_dict(ckpt["buffer"])
-        cnt = ckpt["counters"]
-        self.env_steps, self.agent_steps = int(cnt["env_steps"]), int(cnt["agent_steps"])
-        self.n_updates, self._episode_index = int(cnt["n_updates"]), int(cnt["episode_index"])
         ep = ckpt["episode"]
-        self._obs = None if ep["obs"] is None else ep["obs"].numpy().astype(np.float32)
-        self._ep_step, self._ep_return = int(ep["ep_step"]), float(ep["ep_return"])
+        self.trainer.load(ckpt["counters"], ep)  # the next learn() restores the env's episode and RNG
+        self.n_updates = int(ckpt["counters"]["n_updates"])
         to_dev = (lambda t: None if t is None else t.to(self.device))
         self._prev_mean, self._act_prev_mean = to_dev(ep["prev_mean"]), to_dev(ep["act_prev_mean"])
-        self._env_rng_state = ep["env_rng_state"]
-        self._env_snapshot = ep.get("env_snapshot")
         self._gen.set_state(ckpt["rng"]["train"])
         self._act_gen.set_state(ckpt["rng"]["act"])
-        self._needs_restore = True  # the next learn() restores the env's episode and RNG
 
     @classmethod
     def _from_checkpoint(cls, ckpt: dict[str, Any], env: gym.Env) -> TDMPC:

@@ -95,7 +95,7 @@ def test_load_without_env_makes_the_saved_env_with_its_kwargs(tmp_path) -> None:
     env = gym.make("GMDP/PointMass3D-v0", n_balls=2, max_episode_steps=300)  # a parametric id: 2 balls
     agents.make("tdmpc", env, preset="smoke").save(tmp_path / "a.pt")
     back = agents.load(tmp_path / "a.pt")
-    assert back.obs_dim == env.observation_space.shape[0] and back._max_episode_steps == 300
+    assert back.obs_dim == env.observation_space.shape[0] and back.trainer.max_episode_steps == 300
 
 
 def test_load_without_env_says_what_to_pass_when_the_env_cannot_be_made(tmp_path) -> None:
