@@ -6,8 +6,8 @@
 >>> agent.learn(env, 10_000)            # 10k environment steps (counting action repeat)
 >>> agent.save("ckpt.pt"); agent = agents.load("ckpt.pt", env)   # or agents.load("ckpt.pt") to act / evaluate
 
-Agent classes are imported lazily so that ``import agents`` stays cheap (no escnn / SB3 import).
-Every agent class provides ``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict),
+Agent classes are imported lazily so that ``import agents`` stays cheap (no torch, escnn or SB3 import).
+Every agent satisfies :class:`agents.interface.Agent` (a Protocol); every agent class provides ``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict),
 ``__init__(env, config)``, ``_from_checkpoint(ckpt, env)``, and the layout of its checkpoint:
 ``CHECKPOINT_FORMAT`` (an int, bumped when the layout changes) and ``CHECKPOINT_ENTRIES`` (entry -> type).
 
@@ -24,6 +24,7 @@ from typing import Any
 import gymnasium as gym
 
 from agents.config import field_names
+from agents.interface import Agent
 
 ALGOS: tuple[str, ...] = ("tdmpc", "eq-tdmpc", "sac", "tdmpc-aug", "sac-aug")
 PRESETS: tuple[str, ...] = ("paper", "cpu", "demo", "smoke")
@@ -75,14 +76,24 @@ def config_fields(name: str) -> list[str]:
     return field_names(agent_class(name).config_class)
 
 
-def make(name: str, env: gym.Env, preset: str = DEFAULT_PRESET, seed: int = 0, **overrides: Any) -> Any:
+def make(name: str, env: gym.Env, preset: str = DEFAULT_PRESET, seed: int = 0, **overrides: Any) -> Agent:
     """Create agent ``name`` for ``env`` with ``preset`` (default :data:`DEFAULT_PRESET`) and per-field
-    ``overrides`` (strings are coerced).
+    ``overrides`` (strings are coerced): :func:`make_config`, then the agent class on that config.
 
     ``tdmpc-aug`` and ``sac-aug`` are ``tdmpc`` and ``sac`` with replay augmentation: ``augment=<group>``,
     ``"auto"`` unless given (the saved agent is a ``tdmpc`` / ``sac`` with that field set).
 
     Raises ValueError for an unknown algo, preset or override name (listing the allowed ones).
+    """
+    return agent_class(name)(env, make_config(name, preset, seed, **overrides))
+
+
+def make_config(name: str, preset: str = DEFAULT_PRESET, seed: int = 0, **overrides: Any) -> Any:
+    """The validated config :func:`make` builds agent ``name`` from, without building anything (no env,
+    no networks): the config dataclass's defaults, then ``preset``, then ``overrides`` (coerced). The one
+    config resolver of the package; ``gmdp-bench`` checks a sweep's ``--set`` values with it.
+
+    Raises ValueError for an unknown algo, preset or override name, or a value the config rejects.
     """
     from agents.config import resolve_config
 
@@ -97,10 +108,11 @@ def make(name: str, env: gym.Env, preset: str = DEFAULT_PRESET, seed: int = 0, *
         if not overrides[key]:
             raise ValueError(f"{name} needs a group: give {key}=<group> or leave it out for 'auto'")
     config = resolve_config(cls.config_class, cls.PRESETS, preset, {**overrides, "seed": seed})
-    return cls(env, config)
+    config.validate()
+    return config
 
 
-def load(path: str | Path, env: gym.Env | None = None, device: str | None = None) -> Any:
+def load(path: str | Path, env: gym.Env | None = None, device: str | None = None) -> Agent:
     """Load an agent saved with ``agent.save(path)``, with its complete training state.
 
     ``env``: the env to build the agent for; its next ``learn(env, ...)`` continues the saved episode in it
@@ -142,4 +154,4 @@ def load(path: str | Path, env: gym.Env | None = None, device: str | None = None
             env.close()
 
 
-__all__ = ["ALGOS", "PRESETS", "DEFAULT_PRESET", "make", "load", "config_fields", "agent_class", "algo_name", "group_field"]
+__all__ = ["Agent", "ALGOS", "PRESETS", "DEFAULT_PRESET", "make", "make_config", "load", "config_fields", "agent_class", "algo_name", "group_field"]

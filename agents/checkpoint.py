@@ -9,7 +9,6 @@ one-line :class:`CheckpointError` that names the file and the entry, before any 
 
 from __future__ import annotations
 
-import os
 import pickle
 import pickletools
 import zipfile
@@ -19,6 +18,8 @@ from typing import Any
 
 import gymnasium as gym
 import torch
+
+from agents.atomic import atomic_write
 
 __all__ = ["CheckpointError", "UnreadableCheckpoint", "write", "read", "check_plain", "check_layout", "env_entry", "make_saved_env"]
 
@@ -69,18 +70,13 @@ def check_plain(obj: Any, path: str | Path) -> None:
 
 
 def write(state: Mapping[str, Any], path: str | Path) -> None:
-    """Check that ``state`` is plain data, then ``torch.save`` it to a temporary file next to ``path`` and
-    rename that into place (a crash leaves the old file or the new one, never half of one)."""
+    """Check that ``state`` is plain data, then ``torch.save`` it atomically (:func:`agents.atomic.atomic_write`:
+    a crash leaves the old file or the new one, never half of one)."""
     path = Path(path)
-    check_plain(dict(state), path)  # an agent never writes what the loader would refuse
+    state = dict(state)
+    check_plain(state, path)  # an agent never writes what the loader would refuse
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(dict(state), tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_write(path, lambda f: torch.save(state, f))
 
 
 class _Node:

@@ -7,6 +7,7 @@ as a string (``--set key=value``), so values are coerced to the field's declared
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import types
 import typing
@@ -61,12 +62,9 @@ def coerce(value: Any, typ: Any, name: str = "value") -> Any:
             return None
         if len(args) == 1:
             return coerce(value, args[0], name)
-        errors = []
         for a in args:
-            try:
+            with contextlib.suppress(ValueError):  # try the next member of the union
                 return coerce(value, a, name)
-            except ValueError as e:  # try the next member of the union
-                errors.append(str(e))
         raise ValueError(f"{name}: cannot convert {value!r} to {typ}")
     if typ is bool:
         if isinstance(value, bool):

@@ -18,6 +18,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from agents.atomic import atomic_write
 from agents.caller import stacklevel_outside
 from benchmarks.scores import RAW
 
@@ -212,12 +213,10 @@ def _save(fig: Any, out: Path, name: str, formats: Sequence[str]) -> list[Path]:
     paths = []
     for fmt in formats:
         p = out / f"{name}.{fmt}"
-        # Render to a temporary name and rename: a reader never sees a half-written figure.
-        tmp = out / f".{name}.{os.getpid()}.tmp.{fmt}"
         # No creation date in the PDF: the same data gives the same bytes (PNGs carry none anyway).
         metadata = {"CreationDate": None} if fmt == "pdf" else None
-        fig.savefig(tmp, bbox_inches="tight", dpi=150, format=fmt, metadata=metadata)
-        os.replace(tmp, p)
+        # Atomically: a reader never sees a half-written figure.
+        atomic_write(p, lambda f: fig.savefig(f, bbox_inches="tight", dpi=150, format=fmt, metadata=metadata))
         paths.append(p)
     return paths
 

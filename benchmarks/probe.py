@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents.interface import Agent
 from benchmarks.store import PROBE_COLUMNS
 
 __all__ = ["VisitedStates", "pick_states", "probe"]
@@ -49,17 +50,17 @@ def pick_states(states: list[np.ndarray], n: int) -> np.ndarray:
     return np.stack([states[i] for i in idx])
 
 
-def probe(agent: Any, algo: str, env: gym.Env, states: np.ndarray, seed: int) -> dict[str, Any] | None:
+def probe(agent: Agent, algo: str, env: gym.Env, states: np.ndarray, seed: int) -> dict[str, Any] | None:
     """The probe columns for ``agent`` (of algorithm ``algo``) at ``states``; None where it does not apply.
 
-    It does not apply without states, to an env without a symmetry, or to an agent without ``probe_policy``.
+    It does not apply without states, or to an env without a symmetry.
     """
     import agents
     from agents.groups import default_group
     from gmdp_envs import policy_equivariance
 
     sym = getattr(env.unwrapped, "symmetry", None)
-    if not len(states) or sym is None or not hasattr(agent, "probe_policy"):
+    if not len(states) or sym is None:
         return None
     field = agents.group_field(algo)
     group = (getattr(agent.config, field) if field else "") or default_group(sym)

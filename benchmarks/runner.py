@@ -27,6 +27,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from agents.interface import Agent
 from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.spec import RunSpec
 from benchmarks.store import DAMAGED, DamagedRun, RunFiles, RunLock, RunLocked
@@ -116,22 +117,21 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def _save_checkpoint(agent: Any, files: RunFiles) -> None:
-    """``agent.save`` into a temporary file, fsynced; the current checkpoint becomes the previous one, and
-    the new one takes its place (a crash in between leaves the previous one, which resume falls back to)."""
+def _save_checkpoint(agent: Agent, files: RunFiles) -> None:
+    """``agent.save`` into a temporary file (which it writes durably: ``agents.atomic``); the current
+    checkpoint becomes the previous one, and the new one takes its place (a crash in between leaves the
+    previous one, which resume falls back to)."""
     path = files.checkpoint_path
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     agent.save(tmp)
     if not tmp.is_file():
         raise RuntimeError(f"agent.save({tmp}) wrote no file at that path")
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
     if path.exists():
         os.replace(path, files.previous_checkpoint_path)
     os.replace(tmp, path)
 
 
-def _resume(files: RunFiles, env: Any) -> tuple[Any, str | None]:
+def _resume(files: RunFiles, env: Any) -> tuple[Agent | None, str | None]:
     """The agent of the run's newest readable checkpoint (None: there is none), and a note when that is not
     ``checkpoint.pt``. A damaged ``checkpoint.pt`` is renamed ``checkpoint.damaged.pt`` (kept for a look,
     and out of the way of the next save); a refused one (``CheckpointError``) is never skipped."""
@@ -344,7 +344,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                 "env_steps": meta.get("env_steps")}
 
 
-def _evaluate(agent: Any, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, meta: dict[str, Any],
+def _evaluate(agent: Agent, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, meta: dict[str, Any],
               timings: dict[str, float], progress: dict[str, Any]) -> None:
     t0 = time.perf_counter()
     eval_env.clear()

@@ -13,7 +13,6 @@ non-numeric value for a float, or one the config rejects (a negative batch size)
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import logging
 import math
@@ -23,7 +22,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from benchmarks.store import algo_label, run_id
+from benchmarks.store import algo_label, run_id, variant_name
 
 logger = logging.getLogger(__name__)
 
@@ -76,8 +75,7 @@ class RunSpec:
     @property
     def run_id(self) -> str:
         """Folder name of the run (see :func:`benchmarks.store.run_id`)."""
-        return run_id(f"{self.algo}-{self.group}" if self.group else self.algo, self.env, self.seed,
-                      self.preset, self.overrides)
+        return run_id(variant_name(self.algo, self.group), self.env, self.seed, self.preset, self.overrides)
 
     def agent_overrides(self) -> dict[str, Any]:
         """Keyword overrides for ``agents.make`` (the group goes to the algorithm's group field)."""
@@ -85,12 +83,6 @@ class RunSpec:
         if self.group is not None:
             ov[group_field(self.algo)] = self.group
         return ov
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-dict form (for run.json)."""
-        d = dataclasses.asdict(self)
-        d["overrides"] = dict(self.overrides)
-        return d
 
 
 # --------------------------------------------------------------------------- registries (lazy imports)
@@ -262,17 +254,11 @@ def parse_set_items(items: Sequence[str]) -> dict[str, str]:
 
 
 def _resolve(algo: AlgoSpec, preset: str, overrides: Mapping[str, Any]) -> Any:
-    """The agent's resolved config for ``overrides`` (the agents package coerces and checks types)."""
-    from agents.config import resolve_config
-
-    cls = _agents().agent_class(algo.name)
+    """The config ``agents.make`` would build the agent from (the agents package coerces and checks types)."""
     ov = dict(overrides)
     if algo.group is not None:
         ov[group_field(algo.name)] = algo.group
-    cfg = resolve_config(cls.config_class, cls.PRESETS, preset, ov)
-    if hasattr(cfg, "validate"):
-        cfg.validate()
-    return cfg
+    return _agents().make_config(algo.name, preset, **ov)
 
 
 def type_overrides(algos: Sequence[AlgoSpec], raw: Mapping[str, str],

@@ -29,12 +29,13 @@ import json
 import logging
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 import pandas as pd
+
+from agents.atomic import atomic_write
 
 logger = logging.getLogger(__name__)
 
@@ -50,8 +51,6 @@ EVAL_COLUMNS = ("env_step", "episode", "return", "wall_time")
 #: eval.csv columns of the equivariance probe (benchmarks.probe), the same on every row of an evaluation:
 #: mean and max of |pi(rho_S(g) s) - rho_A(g) pi(s)| and the group they are over (empty without a probe).
 PROBE_COLUMNS = ("equivariance_mean", "equivariance_max", "equivariance_group")
-# Statuses a run.json can hold. "running" is only trusted while the run's lock is held.
-STATUSES = ("pending", "running", "partial", "done", "failed")
 #: The status the loaders give a run folder whose files cannot be read.
 DAMAGED = "damaged"
 
@@ -61,37 +60,10 @@ class DamagedRun(ValueError):
 
 
 # --------------------------------------------------------------------------- atomic writes
-def _fsync_dir(path: Path) -> None:
-    """Make a rename durable (best effort: some file systems refuse to open directories)."""
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are meant to be shared and read
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
-
-
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Atomically write a UTF-8 text file."""
-    atomic_write_bytes(path, text.encode("utf-8"))
+    data = text.encode("utf-8")
+    atomic_write(path, lambda f: f.write(data))
 
 
 def _json_default(obj: Any) -> Any:
@@ -379,9 +351,14 @@ def run_state(meta: Mapping[str, Any], run_dir: str | os.PathLike[str]) -> str:
 META_COLUMNS = ("run_id", "algo", "group", "label", "env", "seed", "preset", "overrides", "status")
 
 
+def variant_name(algo: str, group: str | None) -> str:
+    """The one name of an algorithm with its group, in run ids and labels: ``eq-tdmpc-O``, ``tdmpc``."""
+    return f"{algo}-{group}" if group else str(algo)
+
+
 def algo_label(algo: str, group: str | None, overrides: Mapping[str, Any]) -> str:
     """Display name of an algorithm variant: ``eq-tdmpc-O``, plus ``[k=v,...]`` for extra overrides."""
-    base = f"{algo}-{group}" if group else algo
+    base = variant_name(algo, group)
     if overrides:
         base += "[" + ",".join(f"{k}={overrides[k]}" for k in sorted(overrides)) + "]"
     return base
@@ -396,7 +373,7 @@ def _assign_labels(rows: list[dict[str, Any]], overrides: list[Mapping[str, Any]
     """
     groups: dict[str, list[int]] = {}
     for i, r in enumerate(rows):
-        base = f"{r['algo']}-{r['group']}" if r["group"] else str(r["algo"])
+        base = variant_name(r["algo"], r["group"])
         groups.setdefault(base, []).append(i)
     for base, idx in groups.items():
         keys = sorted(set().union(*(overrides[i].keys() for i in idx)))
