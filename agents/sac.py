@@ -34,16 +34,16 @@ class SACConfig(RunConfig):
     """SB3 SAC's hyperparameters (defaults: SB3's own); every field can be overridden by name."""
 
     action_repeat: int = 1  # SAC acts every environment step (recorded; only 1 is supported)
-    learning_rate: float = 3e-4
-    buffer_size: int = 1_000_000
-    learning_starts: int = 100
-    batch_size: int = 256
-    tau: float = 0.005
-    gamma: float = 0.99
-    train_freq: int = 1
-    gradient_steps: int = 1
-    ent_coef: str = "auto"  # "auto", "auto_0.1" or a number
-    target_entropy: str = "auto"
+    learning_rate: float = 3e-4  # Adam learning rate of actor, critics and entropy coefficient
+    buffer_size: int = 1_000_000  # transitions the replay buffer holds
+    learning_starts: int = 100  # env steps of uniform random actions before learning starts
+    batch_size: int = 256  # transitions per gradient step
+    tau: float = 0.005  # soft (Polyak) update rate of the target critics
+    gamma: float = 0.99  # discount factor
+    train_freq: int = 1  # env steps between training rounds
+    gradient_steps: int = 1  # gradient steps per training round
+    ent_coef: str = "auto"  # entropy coefficient: "auto" (learned), "auto_0.1" (learned, from 0.1) or a number
+    target_entropy: str = "auto"  # entropy target of the learned coefficient: "auto" (-act_dim) or a number
     net_arch: str = "256,256"  # hidden sizes of actor and critics
     log_every: int = 0  # also log every log_every env steps (0: only at episode ends)
     augment: str = ""  # replay augmentation by a group of the env's symmetry ("auto": its default); "" off

@@ -76,16 +76,16 @@ class EqTDMPCConfig(TDMPCConfig):
         g_augment: also evaluate every planning candidate transformed by each group element.
     """
 
-    group: str = "auto"
+    group: str = "auto"  # finite group of the env's symmetry the networks are equivariant to, or "auto"
     # escnn stays the default until a learning comparison of the backends at a real preset exists.
-    backend: str = "escnn"
-    eq_encoder: bool = True
-    eq_dynamics: bool = True
-    eq_reward: bool = True
-    eq_q: bool = True
-    eq_pi: bool = True
-    latent_fields: int = 0
-    g_augment: bool = False
+    backend: str = "escnn"  # equivariant MLP backend: "escnn", "fourier" or "auto"
+    eq_encoder: bool = True  # equivariant encoder (False: plain MLP, an ablation)
+    eq_dynamics: bool = True  # equivariant latent dynamics
+    eq_reward: bool = True  # invariant reward head
+    eq_q: bool = True  # invariant twin Q heads
+    eq_pi: bool = True  # equivariant policy mean
+    latent_fields: int = 0  # regular fields of the latent (0: round(latent_dim / sqrt(|G|)))
+    g_augment: bool = False  # also evaluate every planning candidate transformed by each group element
 
     def validate(self) -> None:
         """TD-MPC's checks plus the equivariance options."""

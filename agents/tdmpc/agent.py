@@ -368,10 +368,6 @@ class TDMPC:
         """Environment steps trained so far (counting action repeat)."""
         return self.trainer.env_steps
 
-    @env_steps.setter
-    def env_steps(self, n: int) -> None:
-        self.trainer.env_steps = int(n)
-
     @property
     def agent_steps(self) -> int:
         """Agent steps trained so far (one plan each): the unit of ``seed_steps`` and the schedules."""

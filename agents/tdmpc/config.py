@@ -29,46 +29,46 @@ class TDMPCConfig(RunConfig):
     """
 
     # environment interaction
-    action_repeat: int = 4
+    action_repeat: int = 4  # env steps each planned action is held for (one agent step)
     seed_steps: int = 5000  # agent steps of uniform random actions before planning
     seed_updates: int = -1  # updates done at once when seeding ends; -1: seed_steps (TD-MPC v1)
-    discount: float = 0.99
+    discount: float = 0.99  # discount factor gamma of the TD targets and the planner's returns
     # planning (MPPI-weighted CEM)
-    iterations: int = 6
-    num_samples: int = 512
-    num_elites: int = 64
+    iterations: int = 6  # CEM iterations per plan
+    num_samples: int = 512  # action sequences sampled from the planner's Gaussian per iteration
+    num_elites: int = 64  # best candidates the planner's next mean and std are fitted to
     mixture_coef: float = 0.05  # fraction of num_samples drawn from the policy prior
     min_std: float = 0.05  # std of the policy prior's noise
     max_std: float = 2.0  # initial (and largest) std of the sampling distribution
-    temperature: float = 0.5
-    momentum: float = 0.1
+    temperature: float = 0.5  # MPPI temperature of the elites' weights exp(temperature * (value - max))
+    momentum: float = 0.1  # weight of the previous iteration's mean in the planner's new mean
     std_schedule_init: float = 0.5  # std floor: linear(init -> min_std) over std_schedule_steps
-    std_schedule_steps: int = 25000
+    std_schedule_steps: int = 25000  # agent steps of the std floor's schedule
     horizon_schedule_init: int = 1  # planning horizon: linear(init -> horizon) over horizon_schedule_steps
-    horizon_schedule_steps: int = 25000
+    horizon_schedule_steps: int = 25000  # agent steps of the horizon's schedule
     noise_clip: float = 0.3  # clip of the policy prior's noise (TruncatedNormal.sample(clip=0.3))
     # learning
-    horizon: int = 5
-    batch_size: int = 512
-    max_buffer_size: int = 1_000_000
-    lr: float = 1e-3
-    grad_clip_norm: float = 10.0
-    consistency_coef: float = 2.0
-    reward_coef: float = 0.5
-    value_coef: float = 0.1
-    rho: float = 0.5
-    per_alpha: float = 0.6
-    per_beta: float = 0.4
-    per_eps: float = 1e-6
+    horizon: int = 5  # planning horizon and length of the latent rollout of each update
+    batch_size: int = 512  # sequences per update
+    max_buffer_size: int = 1_000_000  # transitions the replay buffer holds (oldest dropped first)
+    lr: float = 1e-3  # Adam learning rate of the model and of the policy
+    grad_clip_norm: float = 10.0  # max gradient norm of the model and of the policy updates
+    consistency_coef: float = 2.0  # weight of the latent consistency loss
+    reward_coef: float = 0.5  # weight of the reward loss
+    value_coef: float = 0.1  # weight of the TD (value) loss
+    rho: float = 0.5  # temporal weight rho^t of the losses at rollout step t
+    per_alpha: float = 0.6  # prioritized replay: priority exponent
+    per_beta: float = 0.4  # prioritized replay: importance-weight exponent
+    per_eps: float = 1e-6  # prioritized replay: added to every priority
     augment: str = ""  # replay augmentation by a group of the env's symmetry ("auto": its default); "" off
     update_freq: int = 2  # EMA of the target every update_freq updates
-    tau: float = 0.01
+    tau: float = 0.01  # EMA rate of the target network
     # architecture
-    enc_dim: int = 256
-    mlp_dim: int = 512
-    latent_dim: int = 50
-    # logging: also log every `log_every` agent steps (0: only at episode ends)
-    log_every: int = 0
+    enc_dim: int = 256  # hidden width of the encoder
+    mlp_dim: int = 512  # hidden width of dynamics, reward, Q and policy networks
+    latent_dim: int = 50  # size of the latent state z
+    # logging
+    log_every: int = 0  # also log every log_every agent steps (0: only at episode ends)
     # speed
     compile: bool = False  # torch.compile the value estimate and the update's losses (see the class doc)
 

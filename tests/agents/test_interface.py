@@ -1,4 +1,4 @@
-"""The one interface of every agent: names, presets, config errors, save/load dispatch."""
+"""The one interface of every agent: the Agent protocol, names, presets, config errors, save/load dispatch."""
 
 from __future__ import annotations
 
@@ -10,8 +10,24 @@ import torch
 import agents
 import gmdp_envs  # noqa: F401
 from agents.checkpoint import CheckpointError
+from agents.interface import Agent
 
 ENV = "GMDP/PointMass2D-v0"
+# Every registered algorithm (tdmpc-aug / sac-aug are tdmpc / sac), at its cheapest.
+ALGO_OVERRIDES = [("tdmpc", {}), ("sac", {}), ("eq-tdmpc", {"group": "D4", "backend": "fourier"})]
+
+
+@pytest.mark.parametrize("algo,overrides", ALGO_OVERRIDES)
+def test_every_agent_satisfies_the_agent_protocol(algo, overrides) -> None:
+    agent = agents.make(algo, gym.make(ENV), preset="smoke", **overrides)
+    assert isinstance(agent, Agent)
+    # Control: the check fails for an object that lacks one member of the protocol.
+    members = [m for m in dir(Agent) if not m.startswith("_")]
+    assert set(members) == {"config", "env_steps", "learn", "act", "evaluate", "probe_policy", "param_counts",
+                            "save"}
+    for missing in members:
+        stand_in = type("StandIn", (), {m: getattr(type(agent), m, None) for m in members if m != missing})
+        assert not isinstance(stand_in(), Agent), missing
 
 
 def test_names() -> None:

@@ -344,7 +344,7 @@ def test_nan_loss_in_log_fails_the_run(tmp_path: Path, monkeypatch: pytest.Monke
     from benchmarks import runner
 
     def learn(self, env, n, log=None):
-        self.env_steps += n
+        self.trainer.env_steps += n
         log({"env_step": self.env_steps, "value_loss": float("nan")})
 
     monkeypatch.setattr(TDMPC, "learn", learn)
