@@ -78,11 +78,9 @@ class _Timed:
     def __init__(self, env_id: str, algo: str, preset: str, overrides: dict[str, Any]) -> None:
         import agents
         import gmdp_envs  # noqa: F401  (registers the envs)
-        from agents.config import resolve_config
 
         t_setup = _setup_clock()
-        cls = agents.agent_class(algo)
-        config = resolve_config(cls.config_class, cls.PRESETS, preset, overrides)
+        config = agents.make_config(algo, preset, **overrides)
         batch = config.batch_size
         # Seed the buffer with random actions only (no pretraining burst), and plan at the full horizon.
         fill = max(batch // 4, 64)
