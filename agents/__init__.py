@@ -7,9 +7,10 @@
 >>> agent.save("ckpt.pt"); agent = agents.load("ckpt.pt", env)   # or agents.load("ckpt.pt") to act / evaluate
 
 Agent classes are imported lazily so that ``import agents`` stays cheap (no torch, escnn or SB3 import).
-Every agent satisfies :class:`agents.interface.Agent` (a Protocol); every agent class provides ``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict),
-``__init__(env, config)``, ``_from_checkpoint(ckpt, env)``, and the layout of its checkpoint:
-``CHECKPOINT_FORMAT`` (an int, bumped when the layout changes) and ``CHECKPOINT_ENTRIES`` (entry -> type).
+Every agent satisfies :class:`agents.interface.Agent` (a Protocol); every agent class provides
+``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict), ``__init__(env, config)``,
+``_from_checkpoint(ckpt, env)``, and the layout of its checkpoint: ``CHECKPOINT_FORMAT`` (an int, bumped
+when the layout changes) and ``CHECKPOINT_ENTRIES`` (entry -> type).
 
 Nothing here changes process-wide state (threads, denormals, the allocator): a training program opts in
 to those with :func:`agents.runtime.configure`. Library messages go to :mod:`logging` (quiet by default).
