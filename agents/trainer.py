@@ -1,10 +1,11 @@
-"""The env side of training and evaluation, shared by every agent: the env loop, evaluation, exact resume.
+"""The env side of training and evaluation: the env loop, the evaluation loop, exact-resume bookkeeping.
 
 An algorithm (TD-MPC, eq-tdmpc) supplies the :class:`Learner` hooks: the action of a training step and
 what it does with the transition (store it, update); :class:`Trainer` owns the counters, the running
 episode and the bookkeeping that lets ``learn`` continue exactly where it stopped, also mid-episode and
-in another env (a reloaded checkpoint). :func:`evaluate` is the one evaluation loop (tdmpc, eq-tdmpc
-and SB3 SAC). Nothing here draws random numbers: the algorithm's generators and the env's own RNG do.
+in another env (a reloaded checkpoint). :func:`evaluate` is the one evaluation loop of every agent
+(tdmpc, eq-tdmpc and SB3 SAC, whose training loop is SB3's own); SAC also uses :class:`EnvLink` and the
+env snapshots. Nothing here draws random numbers: the algorithm's generators and the env's own RNG do.
 """
 
 from __future__ import annotations

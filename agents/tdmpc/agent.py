@@ -47,7 +47,8 @@ log = logging.getLogger(__name__)
 
 
 class TDMPC:
-    """TD-MPC with the interface of ``agents.make`` (learn / act / evaluate / save / load)."""
+    """TD-MPC behind :class:`agents.interface.Agent` (learn / act / evaluate / save, ``agents.load``); its env
+    loop is ``self.trainer`` (:class:`agents.trainer.Trainer`), driven through the ``Learner`` hooks below."""
 
     config_class: ClassVar[type] = TDMPCConfig
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = TDMPC_PRESETS
