@@ -22,7 +22,7 @@ def test_every_agent_satisfies_the_agent_protocol(algo, overrides) -> None:
     agent = agents.make(algo, gym.make(ENV), preset="smoke", **overrides)
     assert isinstance(agent, Agent)
     # Control: the check fails for an object that lacks one member of the protocol.
-    members = [m for m in dir(Agent) if not m.startswith("_")]
+    members = [m for m in [*Agent.__annotations__, *dir(Agent)] if not m.startswith("_")]
     assert set(members) == {"config", "env_steps", "learn", "act", "evaluate", "probe_policy", "param_counts",
                             "save"}
     for missing in members:
