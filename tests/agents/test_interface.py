@@ -1,4 +1,4 @@
-"""The one interface of every agent: names, presets, config errors, save/load dispatch."""
+"""The one interface of every agent: the Agent protocol, names, presets, config errors, save/load dispatch."""
 
 from __future__ import annotations
 
@@ -10,8 +10,24 @@ import torch
 import agents
 import gmdp_envs  # noqa: F401
 from agents.checkpoint import CheckpointError
+from agents.interface import Agent
 
 ENV = "GMDP/PointMass2D-v0"
+# Every registered algorithm (tdmpc-aug / sac-aug are tdmpc / sac), at its cheapest.
+ALGO_OVERRIDES = [("tdmpc", {}), ("sac", {}), ("eq-tdmpc", {"group": "D4", "backend": "fourier"})]
+
+
+@pytest.mark.parametrize("algo,overrides", ALGO_OVERRIDES)
+def test_every_agent_satisfies_the_agent_protocol(algo, overrides) -> None:
+    agent = agents.make(algo, gym.make(ENV), preset="smoke", **overrides)
+    assert isinstance(agent, Agent)
+    # Control: the check fails for an object that lacks one member of the protocol.
+    members = [m for m in [*Agent.__annotations__, *dir(Agent)] if not m.startswith("_")]
+    assert set(members) == {"config", "env_steps", "learn", "act", "evaluate", "probe_policy", "param_counts",
+                            "save"}
+    for missing in members:
+        stand_in = type("StandIn", (), {m: getattr(type(agent), m, None) for m in members if m != missing})
+        assert not isinstance(stand_in(), Agent), missing
 
 
 def test_names() -> None:
@@ -95,7 +111,7 @@ def test_load_without_env_makes_the_saved_env_with_its_kwargs(tmp_path) -> None:
     env = gym.make("GMDP/PointMass3D-v0", n_balls=2, max_episode_steps=300)  # a parametric id: 2 balls
     agents.make("tdmpc", env, preset="smoke").save(tmp_path / "a.pt")
     back = agents.load(tmp_path / "a.pt")
-    assert back.obs_dim == env.observation_space.shape[0] and back._max_episode_steps == 300
+    assert back.obs_dim == env.observation_space.shape[0] and back.trainer.max_episode_steps == 300
 
 
 def test_load_without_env_says_what_to_pass_when_the_env_cannot_be_made(tmp_path) -> None:
