@@ -115,7 +115,10 @@ def fourier_supports(symmetry: Any, name: str) -> bool:
 
 
 def _is_signed_permutation(m: np.ndarray, atol: float = 1e-6) -> bool:
-    return bool(np.all(np.isclose(m, 0.0, atol=atol) | np.isclose(np.abs(m), 1.0, atol=atol)))
+    """Whether ``m`` has exactly one entry of magnitude 1 in each row and column, and zeros elsewhere."""
+    nonzero = ~np.isclose(m, 0.0, atol=atol)
+    return bool(np.all(np.isclose(np.abs(m[nonzero]), 1.0, atol=atol))
+                and np.all(nonzero.sum(axis=0) == 1) and np.all(nonzero.sum(axis=1) == 1))
 
 
 class EqTDMPC(TDMPC):

@@ -374,12 +374,6 @@ class TDMPC:
         """Agent steps trained so far (one plan each): the unit of ``seed_steps`` and the schedules."""
         return self.trainer.agent_steps
 
-    # Read-only views of the trainer's episode state under the agent's former names (the exact-resume tests
-    # of tests/agents/test_tdmpc_agent.py read them, and must stay as they are).
-    _obs = property(lambda self: self.trainer.obs)
-    _ep_step = property(lambda self: self.trainer.ep_step)
-    _needs_restore = property(lambda self: self.trainer.link.stale)
-
     def train_action(self, obs: np.ndarray, first: bool) -> np.ndarray:
         """The action of a training step: uniform random while seeding, else planned (warm-started in the episode)."""
         if first:

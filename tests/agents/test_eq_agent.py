@@ -432,3 +432,12 @@ def test_making_an_escnn_agent_prints_nothing() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
                        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}, timeout=300)
     assert r.returncode == 0 and r.stdout == r.stderr == "", r.stderr[-2000:]
+
+
+def test_signed_permutation_check_rejects_what_is_not_one():
+    from agents.equivariant.agent import _is_signed_permutation
+
+    assert _is_signed_permutation(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]))
+    # Entries in {0, +-1} are not enough: a repeated column, an empty row, a shear.
+    for bad in ([[1.0, 0.0], [1.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]], [[1.0, 1.0], [0.0, 1.0]], [[0.6, 0.8], [-0.8, 0.6]]):
+        assert not _is_signed_permutation(np.array(bad)), bad

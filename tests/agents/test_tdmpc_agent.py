@@ -131,7 +131,7 @@ def test_two_chunks_equal_one_chunk() -> None:
 def test_save_load_continue_is_exact(tmp_path) -> None:
     agent, env = make_agent(seed=1, log_every=1)
     agent.learn(env, 300)  # mid-episode, past seeding: planning and updating
-    assert agent._obs is not None and agent.n_updates > 0
+    assert agent.trainer.obs is not None and agent.n_updates > 0
     path = tmp_path / "ckpt.pt"
     agent.save(path)
     assert path.exists() and not list(tmp_path.glob(".*tmp*"))
@@ -163,10 +163,10 @@ def test_evaluate_and_act_do_not_change_training() -> None:
     assert np.array_equal(np.stack(env_a.actions), np.stack(env_b.actions))
     # Evaluating on the training env itself makes the next learn() restore the training episode first.
     a.evaluate(env_a, 1, seed=0)
-    assert a._needs_restore
-    steps = a._ep_step
+    assert a.trainer.link.stale
+    steps = a.trainer.ep_step
     a.learn(env_a, 8)
-    assert a._ep_step == steps + 8 and not a._needs_restore
+    assert a.trainer.ep_step == steps + 8 and not a.trainer.link.stale
 
 
 def test_3d_env_and_param_counts() -> None:
