@@ -126,19 +126,18 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Each run's state: done, running, partial (last step), failed (reason).")
     s.add_argument("dir", metavar="DIR")
 
-    pl = sub.add_parser("plot", help="rliable figures (PNG and PDF)",
-                        description="Aggregate metrics with 95%% CIs, sample-efficiency curves per env, "
-                                    "performance profiles and probability of improvement over tdmpc.")
-    pl.add_argument("dir", metavar="DIR")
-    pl.add_argument("--out", metavar="OUTDIR", help="figure directory (default DIR/plots)")
-    _add_bootstrap_args(pl)
-
-    rp = sub.add_parser("report", help="markdown table per env and algorithm",
-                        description="Final score with 95%% CI, IQM, steps to 80%% of the best final score, "
-                                    "wall time, steps/s and parameter counts; printed and written.")
-    rp.add_argument("dir", metavar="DIR")
-    rp.add_argument("--out", metavar="FILE", help="markdown file (default DIR/report.md)")
-    _add_bootstrap_args(rp)
+    # plot and report read a store and write what they make; both bootstrap their CIs.
+    for name, help_, description, out, out_help in (
+            ("plot", "rliable figures (PNG and PDF)",
+             "Aggregate metrics with 95%% CIs, sample-efficiency curves per env, performance profiles and "
+             "probability of improvement over tdmpc.", "OUTDIR", "figure directory (default DIR/plots)"),
+            ("report", "markdown table per env and algorithm",
+             "Final score with 95%% CI, IQM, steps to 80%% of the best final score, wall time, steps/s and "
+             "parameter counts; printed and written.", "FILE", "markdown file (default DIR/report.md)")):
+        cmd = sub.add_parser(name, help=help_, description=description)
+        cmd.add_argument("dir", metavar="DIR")
+        cmd.add_argument("--out", metavar=out, help=out_help)
+        _add_bootstrap_args(cmd)
     return p
 
 

@@ -85,7 +85,7 @@ _SETS_GL = re.compile(
 
 def test_the_pattern_finds_a_second_choice() -> None:
     """Control: every way the repository used to set MUJOCO_GL is found, reading it is not."""
-    sets = ['os.environ.setdefault("MUJOCO_GL", "egl")', 'env = {**os.environ}',
+    sets = ['os.environ.setdefault("MUJOCO_GL", "egl")', 'env = {**os.environ, "MUJOCO_GL": "egl"}',
             'monkeypatch.setenv("MUJOCO_GL", "egl")', "export MUJOCO_GL ?= egl", 'os.environ["MUJOCO_GL"] = "egl"']
     reads = ['if "MUJOCO_GL" in os.environ:', 'return os.environ["MUJOCO_GL"]', 'os.environ["MUJOCO_GL"] == "egl"']
     assert all(_SETS_GL.search(line) for line in sets)
