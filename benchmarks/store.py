@@ -198,35 +198,23 @@ def run_id(algo_label: str, env_id: str, seed: int, preset: str, overrides: Mapp
 
 
 # --------------------------------------------------------------------------- one run's files
+def _in_run_dir(name: str) -> property:
+    """A read-only path attribute: the file ``name`` in the run folder."""
+    return property(lambda self: self.dir / name, doc=f"The run's {name}.")
+
+
 @dataclass(frozen=True)
 class RunFiles:
     """Paths and idempotent read/write helpers of one run folder."""
 
     dir: Path
 
-    @property
-    def meta_path(self) -> Path:
-        return self.dir / RUN_JSON
-
-    @property
-    def eval_path(self) -> Path:
-        return self.dir / EVAL_CSV
-
-    @property
-    def train_path(self) -> Path:
-        return self.dir / TRAIN_CSV
-
-    @property
-    def checkpoint_path(self) -> Path:
-        return self.dir / CHECKPOINT
-
-    @property
-    def previous_checkpoint_path(self) -> Path:
-        return self.dir / PREVIOUS_CHECKPOINT
-
-    @property
-    def progress_path(self) -> Path:
-        return self.dir / PROGRESS_JSON
+    meta_path = _in_run_dir(RUN_JSON)
+    eval_path = _in_run_dir(EVAL_CSV)
+    train_path = _in_run_dir(TRAIN_CSV)
+    checkpoint_path = _in_run_dir(CHECKPOINT)
+    previous_checkpoint_path = _in_run_dir(PREVIOUS_CHECKPOINT)
+    progress_path = _in_run_dir(PROGRESS_JSON)
 
     def read_meta(self) -> dict[str, Any] | None:
         """run.json as a dict, or None if the run was never started; :class:`DamagedRun` if unreadable."""
