@@ -69,7 +69,7 @@ test-numpy2: $(NP2_VENV)/.installed
 # git-ignored): tdmpc and eq-tdmpc (dihedral group D4, fourier backend) on GMDP/Reacher-easy-v0 at preset
 # `demo`, 2 seeds, one run per core. See the README's "make demo" section for what to expect.
 DEMO_OUT ?= demo-out
-DEMO_RUN := --envs GMDP/Reacher-easy-v0 --seeds 2 --preset demo --set backend=fourier --steps 12000 \
+DEMO_RUN := --envs GMDP/Reacher-easy-v0 --seeds 2 --preset demo --set backend=fourier --steps 15000 \
 	--eval-every 3000 --eval-episodes 2 --workers 2 --threads 1 --out $(DEMO_OUT)/runs
 demo: setup
 	@test -n "$(strip $(DEMO_OUT))" || { echo "error: DEMO_OUT is empty" >&2; exit 2; }

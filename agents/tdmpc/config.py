@@ -117,13 +117,14 @@ TDMPC_PRESETS: dict[str, dict[str, Any]] = {
         "iterations": 4,
         "batch_size": 128,
     },
-    # `make demo`: learns GMDP/Reacher-easy-v0 in about 12k env steps, within minutes on 2 cores. Small
-    # networks; 6k env steps of random actions (they reach the target for each of the 8 seeds checked;
-    # on the point masses most seeds never do), then 1,500 updates on them at once; the horizon and
-    # noise schedules run over the first 10k env steps.
+    # `make demo`: learns GMDP/Reacher-easy-v0 within 15k env steps, in minutes on 2 cores. Small
+    # networks (64 wide: at 32, tdmpc had not learned one of the two demo seeds by 18k); 6k env steps of
+    # random actions (they reach the target for each of the 8 seeds checked; on the point masses most
+    # seeds never do), then 1,500 updates on them at once; the horizon and noise schedules run over the
+    # first 10k env steps.
     "demo": {
-        "enc_dim": 32,
-        "mlp_dim": 32,
+        "enc_dim": 64,
+        "mlp_dim": 64,
         "latent_dim": 16,
         "num_samples": 64,
         "num_elites": 8,
