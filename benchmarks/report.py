@@ -61,12 +61,13 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
     rows = []
     for lb in labels:
         r = runs[(runs["env"] == env) & (runs["label"] == lb)]
-        row = {"algorithm": lb, "runs": len(r), "done": int((r["status"] == "done").sum()),
+        done = r[r["status"] == "done"]  # a run's cost is known once it has finished
+        row = {"algorithm": lb, "runs": len(r), "done": len(done),
                "failed": int((r["status"] == "failed").sum()), "final_step": final_step.get(lb),
                "score": np.nan, "ci_low": np.nan, "ci_high": np.nan, "iqm": np.nan,
                "steps_to_80": None,
-               "wall_s": float(r["wall_s"].astype(float).mean()) if len(r) else np.nan,
-               "steps_per_s": float(r["steps_per_s"].astype(float).mean()) if len(r) else np.nan,
+               "wall_s": float(done["wall_s"].astype(float).mean()) if len(done) else np.nan,
+               "steps_per_s": float(done["steps_per_s"].astype(float).mean()) if len(done) else np.nan,
                "params": float(r["params"].astype(float).mean()) if len(r) else np.nan,
                **_probe_summary(df, env, lb, final_step.get(lb))}
         if lb in finals:
@@ -98,7 +99,7 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
              f"stratified bootstrap over seeds (rliable, {reps} reps, seed {seed}). IQM over seeds. "
              f"Steps to {THRESHOLD:.0%}: first eval step where the seed-mean score reaches {THRESHOLD:.0%} "
              f"of the best final score in that env (— where that best is below {MIN_BEST_SCORE}: nothing "
-             "was learned). Wall time and steps/s are per run (mean over seeds). "
+             "was learned). Wall time and steps/s are per run (mean over the finished runs). "
              "Equivariance: |pi(rho_S(g) s) - rho_A(g) pi(s)| at the final evaluation, over every element of the "
              "group named and a few visited states: mean over seeds of its mean / max over seeds of its max.",
              ""]

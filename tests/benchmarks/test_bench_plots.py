@@ -164,13 +164,19 @@ def test_report_table_from_store(tmp_path: Path) -> None:
                       "param_counts": {"total": 1234 if algo == "tdmpc" else 1200}})
         for step, gs in g.groupby("env_step"):
             f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0)
+    # A run still in progress counts as a run but not in the cost columns (its timings are partial).
+    f = RunFiles(tmp_path / "eq-tdmpc-O_running")
+    f.dir.mkdir()
+    f.write_meta({"algo": "eq-tdmpc", "group": "O", "env": ENVS[0], "seed": 2, "preset": "cpu", "overrides": {},
+                  "status": "running", "env_steps": 0, "steps": 3000, "timings": {"total_s": 5.0},
+                  "steps_per_s": 99.0})
     text = report.render(tmp_path, reps=100, seed=0)
     assert f"## {ENVS[0]}" in text and f"## {ENVS[1]}" in text
     section = text.split(f"## {ENVS[1]}")[0]
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
              for ln in section.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
     eq = cells["eq-tdmpc-O"]
-    assert eq[1] == "2 (2/0)" and eq[2] == "3,000" and eq[6] == "1:02:05" and eq[7] == "12.5" and eq[8] == "1,200"
+    assert eq[1] == "3 (2/0)" and eq[2] == "3,000" and eq[6] == "1:02:05" and eq[7] == "12.5" and eq[8] == "1,200"
     # Score and steps to 80%, from the stored evaluations: episode mean per seed, then the seed mean.
     ev = report.load(tmp_path)
     curve = ev[ev.env == ENVS[0]].groupby(["label", "env_step", "seed"])["score"].mean().groupby(
