@@ -108,9 +108,13 @@ def read_json(path: str | os.PathLike[str]) -> dict[str, Any] | None:
 
 
 def read_csv(path: str | os.PathLike[str], columns: Sequence[str] = ()) -> pd.DataFrame:
-    """Read a CSV; an empty frame with ``columns`` if the file does not exist or is empty."""
+    """Read a CSV; an empty frame with ``columns`` if the file does not exist or is empty.
+
+    Floats are parsed exactly (``round_trip``): pandas' default parser can be one ulp off, and the store
+    rewrites its tables on every new row, so the error would otherwise creep into earlier rows.
+    """
     try:
-        return pd.read_csv(path)
+        return pd.read_csv(path, float_precision="round_trip")
     except (FileNotFoundError, pd.errors.EmptyDataError):
         return pd.DataFrame(columns=list(columns))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -54,6 +55,18 @@ def test_eval_rows_idempotent_by_step(tmp_path: Path) -> None:
     ev = f.read_eval()
     assert ev["env_step"].tolist() == [100, 100, 200, 200]
     assert ev["return"].tolist() == [5.0, 6.0, 3.0, 4.0]
+
+
+def test_rewriting_a_table_keeps_every_float_bit_exact(tmp_path: Path) -> None:
+    # 912.7555772777217 is one ulp off when read back with pandas' default float parser.
+    ret = 912.7555772777217
+    assert pd.read_csv(io.StringIO(f"r\n{ret!r}\n"))["r"][0] != ret  # the control: the default parser
+    f = RunFiles(tmp_path)
+    f.put_eval(100, [ret], wall_time=ret)
+    for step in (200, 300):  # each new step rewrites the earlier rows
+        f.put_eval(step, [1.0], wall_time=0.0)
+    ev = f.read_eval()
+    assert ev.loc[ev["env_step"] == 100, ["return", "wall_time"]].to_numpy().tolist() == [[ret, ret]]
 
 
 def test_train_rows_past_checkpoint_are_dropped(tmp_path: Path) -> None:
