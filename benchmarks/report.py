@@ -85,6 +85,22 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
     return pd.DataFrame(rows)
 
 
+def run_table(df: pd.DataFrame, runs: pd.DataFrame, env: str) -> pd.DataFrame:
+    """One row per run of ``env``: status, progress, the score of its last evaluation and its cost."""
+    scores = per_run_scores(df[df["env"] == env])
+    last = scores.sort_values("env_step").groupby(["label", "seed"]).tail(1).set_index(["label", "seed"])
+    rows = []
+    for r in runs[runs["env"] == env].sort_values(["label", "seed"]).itertuples(index=False):
+        at = last.loc[(r.label, r.seed)] if (r.label, r.seed) in last.index else None
+        rows.append({"algorithm": r.label, "seed": int(r.seed), "status": r.status,
+                     "env_steps": r.env_steps, "target_steps": r.target_steps,
+                     "last_eval_step": None if at is None else int(at["env_step"]),
+                     "last_score": np.nan if at is None else float(at["score"]),
+                     "wall_s": float(r.wall_s) if r.wall_s is not None else np.nan,
+                     "steps_per_s": float(r.steps_per_s) if r.steps_per_s is not None else np.nan})
+    return pd.DataFrame(rows)
+
+
 def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0) -> str:
     """The markdown report of the store at ``root``."""
     all_runs = load_runs(root)
@@ -120,6 +136,14 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
             lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
                          f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | {_fmt_duration(r.wall_s)} | "
                          f"{sps} | {_fmt_int(r.params)} | {eqv} |")
+        lines += ["", "Runs (wall time and steps/s so far for a run not finished):", "",
+                  "| algorithm | seed | status | env steps | last eval: step, score | wall time | steps/s |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in run_table(df, runs, env).itertuples(index=False):
+            last = "—" if not np.isfinite(r.last_score) else f"{_fmt_int(r.last_eval_step)}: {r.last_score:.3f}"
+            sps = "—" if not np.isfinite(r.steps_per_s) else f"{r.steps_per_s:.1f}"
+            lines.append(f"| {r.algorithm} | {r.seed} | {r.status} | {_fmt_int(r.env_steps)} / "
+                         f"{_fmt_int(r.target_steps)} | {last} | {_fmt_duration(r.wall_s)} | {sps} |")
         lines.append("")
     failed = runs[runs["status"] == "failed"]
     if len(failed):

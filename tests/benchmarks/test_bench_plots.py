@@ -164,7 +164,7 @@ def test_report_table_from_store(tmp_path: Path) -> None:
                       "param_counts": {"total": 1234 if algo == "tdmpc" else 1200}})
         for step, gs in g.groupby("env_step"):
             f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0)
-    # A run still in progress counts as a run but not in the cost columns (its timings are partial).
+    # An unfinished run (here interrupted: "partial") counts as a run but not in the cost columns.
     f = RunFiles(tmp_path / "eq-tdmpc-O_running")
     f.dir.mkdir()
     f.write_meta({"algo": "eq-tdmpc", "group": "O", "env": ENVS[0], "seed": 2, "preset": "cpu", "overrides": {},
@@ -174,7 +174,7 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     assert f"## {ENVS[0]}" in text and f"## {ENVS[1]}" in text
     section = text.split(f"## {ENVS[1]}")[0]
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
-             for ln in section.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
+             for ln in section.split("\nRuns (")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
     eq = cells["eq-tdmpc-O"]
     assert eq[1] == "3 (2/0)" and eq[2] == "3,000" and eq[6] == "1:02:05" and eq[7] == "12.5" and eq[8] == "1,200"
     # Score and steps to 80%, from the stored evaluations: episode mean per seed, then the seed mean.
@@ -188,6 +188,13 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     assert cells["tdmpc"][3].startswith(f"{final['tdmpc']:.3f} [") and cells["tdmpc"][5] == "—"
     t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
     assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]
+    # The per-run table: every run, the running one too, with its last evaluation and its cost.
+    runs = [ln.strip("|").split("|") for ln in section.split("Runs")[1].splitlines() if ln.startswith("| eq-tdmpc-O")]
+    per_seed = ev[(ev.env == ENVS[0]) & (ev.label == "eq-tdmpc-O") & (ev.env_step == 3000)].groupby("seed")["score"].mean()
+    assert [[c.strip() for c in r] for r in runs] == [
+        ["eq-tdmpc-O", "0", "done", "3,000 / 3,000", f"3,000: {per_seed[0]:.3f}", "1:02:05", "12.5"],
+        ["eq-tdmpc-O", "1", "done", "3,000 / 3,000", f"3,000: {per_seed[1]:.3f}", "1:02:05", "12.5"],
+        ["eq-tdmpc-O", "2", "partial", "0 / 3,000", "—", "0:00:05", "99.0"]]
 
 
 def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: Path) -> None:
@@ -205,7 +212,7 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
     text = report.render(tmp_path, reps=50, seed=0)
     assert "equivariance mean / max (group)" in text
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
-             for ln in text.splitlines() if ln.startswith("| eq-tdmpc-O") or ln.startswith("| tdmpc")}
+             for ln in text.split("\nRuns (")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
     assert cells["eq-tdmpc-O"][9] == "1e-07 / 5e-07 (O)"  # mean over seeds of the mean, max of the max
     assert cells["tdmpc"][9] == "0.4 / 1.1 (I)"
     # Runs from before the probe (no columns in eval.csv) show a dash.
