@@ -129,11 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     # plot and report read a store and write what they make; both bootstrap their CIs.
     for name, help_, description, out, out_help in (
             ("plot", "rliable figures (PNG and PDF)",
-             "Aggregate metrics with 95%% CIs, sample-efficiency curves per env, performance profiles and "
+             "Aggregate metrics with 95% CIs, sample-efficiency curves per env, performance profiles and "
              "probability of improvement over tdmpc.", "OUTDIR", "figure directory (default DIR/plots)"),
             ("report", "markdown table per env and algorithm",
-             "Final score with 95%% CI, IQM, steps to 80%% of the best final score, wall time, steps/s and "
-             "parameter counts; printed and written.", "FILE", "markdown file (default DIR/report.md)")):
+             "Final score with 95% CI, IQM, steps to 80% of the best final score, wall time, steps/s and "
+             "parameter counts, then one row per run (status, last evaluation, wall time, steps/s); printed "
+             "and written.", "FILE", "markdown file (default DIR/report.md)")):
         cmd = sub.add_parser(name, help=help_, description=description)
         cmd.add_argument("dir", metavar="DIR")
         cmd.add_argument("--out", metavar=out, help=out_help)

@@ -155,6 +155,7 @@ def test_help_and_list(capsys: pytest.CaptureFixture) -> None:
         out = capsys.readouterr().out
         assert out.startswith("usage: gmdp-bench") and f"usage: gmdp-bench {' '.join(cmd)}".strip() in out, cmd
         assert "``" not in out and ":func:" not in out, out  # plain text, not RST
+        assert "%%" not in out, out  # argparse formats help= with %, but prints a description as written
         if cmd == ["run"]:
             assert "--set rule" in out and "--launcher" in out
     assert main(["list"]) == 0
