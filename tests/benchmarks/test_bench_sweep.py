@@ -139,8 +139,10 @@ def test_report(sweep: Path) -> None:
     text = (sweep / "report.md").read_text()
     assert text.strip() == r.stdout.strip()
     assert f"## {ENV3D}" in text
-    rows = [ln for ln in text.splitlines() if ln.startswith("| eq-tdmpc-O") or ln.startswith("| tdmpc")]
+    summary, per_run = text.split("\nRuns (")
+    rows = [ln for ln in summary.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))]
     assert len(rows) == 2
+    assert len([ln for ln in per_run.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))]) == 4  # 2 seeds each
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[1] == "2 (2/0)" and cells[2] == "600"
