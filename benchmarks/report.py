@@ -29,6 +29,10 @@ def _fmt_int(n: float | None) -> str:
     return "—" if n is None or not np.isfinite(n) else f"{int(n):,}"
 
 
+def _fmt_rate(x: float | None) -> str:
+    return "—" if x is None or not np.isfinite(x) else f"{x:.1f}"
+
+
 def _probe_summary(df: pd.DataFrame, env: str, label: str, step: int | None) -> dict[str, object]:
     """Equivariance probe at the final step: mean over seeds of its mean, max over seeds of its max, group."""
     at = df[(df["env"] == env) & (df["label"] == label) & (df["env_step"] == step)]
@@ -130,20 +134,18 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
             score = ("—" if not np.isfinite(r.score)
                      else f"{r.score:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]")
             iqm = "—" if not np.isfinite(r.iqm) else f"{r.iqm:.3f}"
-            sps = "—" if not np.isfinite(r.steps_per_s) else f"{r.steps_per_s:.1f}"
             eqv = ("—" if not np.isfinite(r.equivariance)
                    else f"{r.equivariance:.2g} / {r.equivariance_max:.2g} ({r.probe_group})")
             lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
                          f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | {_fmt_duration(r.wall_s)} | "
-                         f"{sps} | {_fmt_int(r.params)} | {eqv} |")
+                         f"{_fmt_rate(r.steps_per_s)} | {_fmt_int(r.params)} | {eqv} |")
         lines += ["", "Runs (wall time and steps/s so far for a run not finished):", "",
                   "| algorithm | seed | status | env steps | last eval: step, score | wall time | steps/s |",
                   "|---|---|---|---|---|---|---|"]
         for r in run_table(df, runs, env).itertuples(index=False):
             last = "—" if not np.isfinite(r.last_score) else f"{_fmt_int(r.last_eval_step)}: {r.last_score:.3f}"
-            sps = "—" if not np.isfinite(r.steps_per_s) else f"{r.steps_per_s:.1f}"
             lines.append(f"| {r.algorithm} | {r.seed} | {r.status} | {_fmt_int(r.env_steps)} / "
-                         f"{_fmt_int(r.target_steps)} | {last} | {_fmt_duration(r.wall_s)} | {sps} |")
+                         f"{_fmt_int(r.target_steps)} | {last} | {_fmt_duration(r.wall_s)} | {_fmt_rate(r.steps_per_s)} |")
         lines.append("")
     failed = runs[runs["status"] == "failed"]
     if len(failed):
