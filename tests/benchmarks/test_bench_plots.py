@@ -189,7 +189,7 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
     assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]
     # The per-run table: every run, the running one too, with its last evaluation and its cost.
-    runs = [ln.strip("|").split("|") for ln in section.split("Runs")[1].splitlines() if ln.startswith("| eq-tdmpc-O")]
+    runs = [ln.strip("|").split("|") for ln in section.split("\nRuns (")[1].splitlines() if ln.startswith("| eq-tdmpc-O")]
     per_seed = ev[(ev.env == ENVS[0]) & (ev.label == "eq-tdmpc-O") & (ev.env_step == 3000)].groupby("seed")["score"].mean()
     assert [[c.strip() for c in r] for r in runs] == [
         ["eq-tdmpc-O", "0", "done", "3,000 / 3,000", f"3,000: {per_seed[0]:.3f}", "1:02:05", "12.5"],
