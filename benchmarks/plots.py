@@ -4,8 +4,8 @@ Scores are returns over the maximum return each env declares (GMDP tasks: return
 where an env declares none (:mod:`benchmarks.scores`; the axis labels say which). Aggregates over envs
 compare like with like: raw-return envs are left out of them when normalized ones are there. A run's score
 at an eval step is the mean over that step's eval episodes. rliable 1.2 ignores ``random_state``, so the
-global NumPy RNG is seeded right before every bootstrap call: a fixed ``seed`` gives identical CIs. rliable
-draws no legends; we add them.
+global NumPy RNG is seeded right before every bootstrap call (and its state put back after it): a fixed
+``seed`` gives identical CIs. rliable draws no legends; we add them.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from contextlib import contextmanager
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -114,9 +115,19 @@ def score_label(df: pd.DataFrame, envs: Sequence[str] | None = None) -> str:
     return f"normalized score ({units.pop() if len(units) == 1 else 'return / max return'})"
 
 
-def _seeded(seed: int) -> None:
-    # rliable 1.2 draws bootstrap indices from the global RNG whatever random_state says.
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """Seed NumPy's global RNG for one rliable call, then put the caller's RNG state back.
+
+    rliable 1.2 draws bootstrap indices from the global RNG whatever random_state says; restoring the
+    state keeps a report or a plot from reseeding the user's process.
+    """
+    state = np.random.get_state()
     np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
 
 
 def aggregate_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0
@@ -128,8 +139,8 @@ def aggregate_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 
     def agg(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x),
                          metrics.aggregate_median(x), metrics.aggregate_optimality_gap(x)])
-    _seeded(seed)
-    return rly.get_interval_estimates(mats, agg, reps=reps)
+    with _seeded(seed):
+        return rly.get_interval_estimates(mats, agg, reps=reps)
 
 
 def curve_estimates(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int = 0
@@ -148,8 +159,8 @@ def curve_estimates(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: 
         arr = table.to_numpy()[:, None, :]  # (runs, tasks=1, steps)
         def iqm_per_step(x: np.ndarray) -> np.ndarray:
             return np.array([metrics.aggregate_iqm(x[..., t]) for t in range(x.shape[-1])])
-        _seeded(seed)
-        point, interval = rly.get_interval_estimates({lb: arr}, iqm_per_step, reps=reps)
+        with _seeded(seed):
+            point, interval = rly.get_interval_estimates({lb: arr}, iqm_per_step, reps=reps)
         out[lb] = (steps, point[lb], interval[lb])
     return out
 
@@ -164,14 +175,15 @@ def profile_estimates(df: pd.DataFrame, taus: np.ndarray | None = None, reps: in
         top = 1.0 if not set(envs) & _raw_envs(df) else max(float(m.max()) for m in mats.values())
         taus = np.linspace(0.0, top, 41)
     taus = np.asarray(taus, dtype=float)
-    _seeded(seed)
-    profiles, cis = rly.create_performance_profile(mats, taus, reps=reps)
+    with _seeded(seed):
+        profiles, cis = rly.create_performance_profile(mats, taus, reps=reps)
     return taus, profiles, cis
 
 
 def improvement_pairs(labels: Sequence[str], algo_of: Mapping[str, str],
                       baseline: str = BASELINE_ALGO) -> list[tuple[str, str]]:
-    """(eq label, baseline label) pairs: every ``eq-*`` variant against the plain baseline algorithm.
+    """(variant label, baseline label) pairs: every label that uses the symmetry (an ``eq-*`` algorithm, or
+    the baseline with replay augmentation, ``<baseline>-aug``) against the plain baseline algorithm.
 
     The baseline label is the one of ``baseline`` without overrides if present, else the first one.
     """
@@ -179,7 +191,8 @@ def improvement_pairs(labels: Sequence[str], algo_of: Mapping[str, str],
     if not base:
         return []
     ref = baseline if baseline in base else base[0]
-    return [(lb, ref) for lb in sorted(labels) if str(algo_of.get(lb, "")).startswith("eq-")]
+    uses_symmetry = ("eq-", f"{baseline}-aug")
+    return [(lb, ref) for lb in sorted(labels) if str(algo_of.get(lb, "")).startswith(uses_symmetry)]
 
 
 def improvement_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0,
@@ -194,9 +207,9 @@ def improvement_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int 
     point: dict[str, float] = {}
     interval: dict[str, np.ndarray] = {}
     for x, y in pairs:
-        _seeded(seed)
-        p, ci = rly.get_interval_estimates({f"{x},{y}": (mats[x], mats[y])},
-                                           metrics.probability_of_improvement, reps=reps)
+        with _seeded(seed):
+            p, ci = rly.get_interval_estimates({f"{x},{y}": (mats[x], mats[y])},
+                                               metrics.probability_of_improvement, reps=reps)
         point.update({k: float(np.ravel(v)[0]) for k, v in p.items()})
         interval.update({k: np.ravel(v) for k, v in ci.items()})  # (2,): lower, upper
     return point, interval
@@ -265,7 +278,8 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     """Write every figure of the store (or long DataFrame) ``data`` into ``out_dir``; returns the paths.
 
     Figures: ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``curve_<env>`` (IQM vs env steps,
-    one per env), ``profile`` (performance profiles), ``improvement`` (P(eq > tdmpc); only when both exist).
+    one per env), ``profile`` (performance profiles), ``improvement`` (P(variant > tdmpc) for eq-tdmpc and
+    tdmpc-aug; only when both exist).
     Each is titled with its env(s), the step it summarizes and its seeds, and captioned with what its bands
     and intervals are. The same data gives byte-identical files.
     """

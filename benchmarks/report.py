@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.plots import DEFAULT_REPS, _final_at, _seeded, per_run_scores
+from benchmarks.plots import DEFAULT_REPS, _final_at, _seeded, curve_estimates, per_run_scores
 from benchmarks.scores import score_unit
 from benchmarks.store import DAMAGED, load, load_runs
 
@@ -76,9 +76,10 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                **_probe_summary(df, env, lb, final_step.get(lb))}
         if lb in finals:
             x = finals[lb][:, None]  # (runs, 1 task)
-            _seeded(seed)
-            pt, ci = rly.get_interval_estimates(
-                {lb: x}, lambda m: np.array([metrics.aggregate_mean(m), metrics.aggregate_iqm(m)]), reps=reps)
+            with _seeded(seed):
+                pt, ci = rly.get_interval_estimates(
+                    {lb: x}, lambda m: np.array([metrics.aggregate_mean(m), metrics.aggregate_iqm(m)]),
+                    reps=reps)
             row.update(score=float(pt[lb][0]), iqm=float(pt[lb][1]), ci_low=float(ci[lb][0, 0]),
                        ci_high=float(ci[lb][1, 0]))
             if np.isfinite(best) and best >= MIN_BEST_SCORE:
@@ -87,6 +88,32 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                 row["steps_to_80"] = int(hit.index[0]) if len(hit) else None
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def curve_table(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int = 0) -> pd.DataFrame:
+    """The numbers of ``env``'s sample-efficiency figure: IQM over seeds and its 95% CI per label and eval
+    step (the steps all of a label's seeds reached), with the label's number of seeds."""
+    scores = per_run_scores(df[df["env"] == env])
+    n_seeds = scores.groupby("label")["seed"].nunique()
+    rows = [{"algorithm": lb, "seeds": int(n_seeds[lb]), "env_step": int(step), "iqm": float(point[k]),
+             "ci_low": float(ci[0, k]), "ci_high": float(ci[1, k])}
+            for lb, (steps, point, ci) in curve_estimates(df, env, reps, seed).items()
+            for k, step in enumerate(steps)]
+    return pd.DataFrame(rows, columns=["algorithm", "seeds", "env_step", "iqm", "ci_low", "ci_high"])
+
+
+def _curve_lines(t: pd.DataFrame) -> list[str]:
+    """``curve_table`` as markdown: one row per eval step, one column per label (— where not reached)."""
+    labels = list(dict.fromkeys(t["algorithm"]))
+    seeds = dict(zip(t["algorithm"], t["seeds"]))
+    cells = {(r.algorithm, r.env_step): f"{r.iqm:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]"
+             for r in t.itertuples(index=False)}
+    lines = ["| env steps | " + " | ".join(f"{lb} ({seeds[lb]} seed{'s' if seeds[lb] > 1 else ''})"
+                                          for lb in labels) + " |",
+             "|---|" + "---|" * len(labels)]
+    for step in sorted(set(t["env_step"])):
+        lines.append(f"| {_fmt_int(step)} | " + " | ".join(cells.get((lb, step), "—") for lb in labels) + " |")
+    return lines
 
 
 def run_table(df: pd.DataFrame, runs: pd.DataFrame, env: str) -> pd.DataFrame:
@@ -139,6 +166,10 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
             lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
                          f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | {_fmt_duration(r.wall_s)} | "
                          f"{_fmt_rate(r.steps_per_s)} | {_fmt_int(r.params)} | {eqv} |")
+        curve = curve_table(df, env, reps, seed)
+        if len(curve):
+            lines += ["", "IQM score [95% CI] over seeds at each evaluation (the numbers of the curve figure; "
+                      "a label's steps are those all its seeds reached):", "", *_curve_lines(curve)]
         lines += ["", "Runs (wall time and steps/s so far for a run not finished):", "",
                   "| algorithm | seed | status | env steps | last eval: step, score | wall time | steps/s |",
                   "|---|---|---|---|---|---|---|"]

@@ -75,6 +75,44 @@ def test_profiles_and_probability_of_improvement() -> None:
     assert 0.5 < p["eq-tdmpc-O,tdmpc"] <= 1.0
 
 
+def test_improvement_pairs_every_symmetric_variant_with_the_plain_baseline() -> None:
+    algo_of = {"eq-tdmpc-O": "eq-tdmpc", "tdmpc-aug-O": "tdmpc-aug", "sac-aug-O": "sac-aug", "sac": "sac",
+               "tdmpc": "tdmpc"}
+    assert plots.improvement_pairs(list(algo_of), algo_of) == [("eq-tdmpc-O", "tdmpc"), ("tdmpc-aug-O", "tdmpc")]
+    assert plots.improvement_pairs(["eq-tdmpc-O", "sac"], algo_of) == []  # no baseline, no pair
+
+
+def test_bootstraps_leave_the_callers_global_rng_as_it_was() -> None:
+    np.random.seed(123)
+    expected = np.random.random(3)
+    np.random.seed(123)
+    plots.curve_estimates(_frame(), ENVS[0], reps=50, seed=0)
+    plots.aggregate_estimates(_frame(), reps=50, seed=0)
+    np.testing.assert_array_equal(np.random.random(3), expected)
+    # Control: inside, the global RNG is reseeded (what rliable draws from), so the check above can fail.
+    with plots._seeded(0):
+        inside = np.random.random(3)
+    np.random.seed(0)
+    np.testing.assert_array_equal(inside, np.random.random(3))
+
+
+def test_report_curve_table_gives_the_curve_figures_numbers() -> None:
+    df = _frame()
+    df = df[~((df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 1) & (df.env_step == 3000))]
+    t = report.curve_table(df, ENVS[0], reps=100, seed=0)
+    for label, (steps, point, ci) in plots.curve_estimates(df, ENVS[0], reps=100, seed=0).items():
+        rows = t[t.algorithm == label]
+        assert rows["env_step"].tolist() == steps.tolist() and rows["seeds"].eq(5).all()
+        np.testing.assert_array_equal(rows["iqm"], point)
+        np.testing.assert_array_equal(rows[["ci_low", "ci_high"]].to_numpy().T, ci)
+    assert t[t.algorithm == "tdmpc"]["env_step"].max() == 2000  # 3,000: not every seed got there
+    lines = report._curve_lines(t)
+    assert lines[0] == "| env steps | eq-tdmpc-O (5 seeds) | tdmpc (5 seeds) |"
+    last = lines[-1].strip("|").split("|")
+    r = t[(t.algorithm == "eq-tdmpc-O") & (t.env_step == 3000)].iloc[0]
+    assert [c.strip() for c in last] == ["3,000", f"{r.iqm:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]", "—"]
+
+
 def test_unequal_seed_counts_use_the_common_number() -> None:
     df = _frame()
     df = df[~((df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 4))]
