@@ -1,0 +1,74 @@
+"""The result tables of ``results/README.md`` and of the top-level README are ``gmdp-bench report``'s.
+
+A table counts as a report table when its header line is one the report prints (the summary, the IQM at each
+evaluation, the per-run table). Every row of such a table must be a row of the report of one results store,
+rendered here as ``gmdp-bench report`` renders it (default bootstrap) from the committed run files. Only
+finished runs are committed, so the stores are rendered from their finished runs: a sweep still running
+in a working copy does not change what is checked.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks.report import render
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+STORE = ROOT / "results" / "reference"
+# Each doc and how many report tables it must hold at least (so that dropping them fails the test too).
+DOCS = {RESULTS / "README.md": 3, ROOT / "README.md": 1}
+
+pytestmark = pytest.mark.slow  # renders the reference store's report with 2,000 bootstrap reps
+
+
+def tables(text: str) -> list[list[str]]:
+    """The markdown tables of ``text``: runs of lines starting with ``|``, header first."""
+    out: list[list[str]] = []
+    run: list[str] = []
+    for line in text.splitlines() + [""]:
+        if line.startswith("|"):
+            run.append(line.rstrip())
+        elif run:
+            out.append(run)
+            run = []
+    return out
+
+
+def _finished_copy(store: Path, dest: Path) -> Path:
+    """The finished runs of ``store`` (run.json status done), copied to ``dest``."""
+    dest.mkdir()
+    for meta in sorted(store.glob("*/run.json")):
+        if json.loads(meta.read_text()).get("status") == "done":
+            shutil.copytree(meta.parent, dest / meta.parent.name,
+                            ignore=shutil.ignore_patterns("checkpoint*", "progress.json", ".lock"))
+    return dest
+
+
+@pytest.fixture(scope="module")
+def report_tables(tmp_path_factory: pytest.TempPathFactory) -> list[list[str]]:
+    text = render(_finished_copy(STORE, tmp_path_factory.mktemp("store") / STORE.name))
+    return tables(text)
+
+
+@pytest.mark.parametrize("doc", list(DOCS), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_result_table_row_is_a_row_of_the_report(doc: Path, report_tables: list[list[str]]) -> None:
+    headers = {t[0] for t in report_tables}
+    checked = [t for t in tables(doc.read_text()) if t[0] in headers]
+    assert len(checked) >= DOCS[doc], f"{doc.name}: {len(checked)} report tables, expected {DOCS[doc]}"
+    for table in checked:
+        rows = set().union(*(set(t[2:]) for t in report_tables if t[0] == table[0]))
+        missing = [row for row in table[2:] if row not in rows]
+        assert not missing, f"{doc.name}: rows that `gmdp-bench report results/reference` does not print: {missing}"
+
+
+def test_a_changed_number_is_caught(report_tables: list[list[str]]) -> None:
+    """Control: a row with one digit changed is not a report row."""
+    row = next(r for t in report_tables for r in t[2:] if re.search(r"\d\.\d{3}", r))
+    changed = re.sub(r"(\d\.\d\d)(\d)", lambda m: m.group(1) + str((int(m.group(2)) + 1) % 10), row, count=1)
+    assert changed != row and all(changed not in t for t in report_tables)
