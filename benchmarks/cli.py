@@ -131,9 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
             ("plot", "rliable figures (PNG and PDF)",
              "Aggregate metrics with 95% CIs, sample-efficiency curves per env, performance profiles and "
              "probability of improvement over tdmpc.", "OUTDIR", "figure directory (default DIR/plots)"),
-            ("report", "markdown table per env and algorithm",
+            ("report", "markdown tables per env: per algorithm, IQM per evaluation, per run",
              "Final score with 95% CI, IQM, steps to 80% of the best final score, wall time, steps/s and "
-             "parameter counts, then one row per run (status, last evaluation, wall time, steps/s); printed "
+             "parameter counts; the IQM with its 95% CI at each evaluation (the numbers of the curve "
+             "figure); then one row per run (status, last evaluation, wall time, steps/s); printed "
              "and written.", "FILE", "markdown file (default DIR/report.md)")):
         cmd = sub.add_parser(name, help=help_, description=description)
         cmd.add_argument("dir", metavar="DIR")
