@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import os
 import warnings
-from pathlib import Path
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np

@@ -1,10 +1,10 @@
 """The result tables of ``results/README.md`` and of the top-level README are ``gmdp-bench report``'s.
 
 A table counts as a report table when its header line is one the report prints (the summary, the IQM at each
-evaluation, the per-run table). Every row of such a table must be a row of the report of one results store,
-rendered here as ``gmdp-bench report`` renders it (default bootstrap) from the committed run files. Only
-finished runs are committed, so the stores are rendered from their finished runs: a sweep still running
-in a working copy does not change what is checked.
+evaluation, the per-run table). Every row of such a table must be a row of the report of
+``results/reference``, rendered here as ``gmdp-bench report`` renders it (default bootstrap) from the
+committed run files. Only finished runs are committed, so the store is rendered from its finished runs: a
+sweep still running in a working copy does not change what is checked.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from benchmarks.report import render
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
-STORE = ROOT / "results" / "reference"
+STORE = RESULTS / "reference"
 # Each doc and how many report tables it must hold at least (so that dropping them fails the test too).
 DOCS = {RESULTS / "README.md": 3, ROOT / "README.md": 1}
 
