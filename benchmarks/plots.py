@@ -248,6 +248,11 @@ def _score_axis(axis: Any, step: float = 0.25) -> None:
     (axis.axes.set_xlim if axis.axis_name == "x" else axis.axes.set_ylim)(*SCORE_LIMITS)
 
 
+def with_seeds(label: str, n: int) -> str:
+    """A label with its number of seeds, as the curve figure's legend and the report's IQM table show it."""
+    return f"{label} ({n} seed{'s' if n != 1 else ''})"
+
+
 def _span(values: Sequence[int]) -> str:
     lo, hi = min(values), max(values)
     return f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"
@@ -331,7 +336,10 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
         _score_axis(ax.yaxis)
         n_seeds = [int(df.loc[(df["env"] == env) & (df["label"] == lb), "seed"].nunique()) for lb in curves]
         ax.set_title(f"{env}: IQM over {_span(n_seeds)} seed{'s' if max(n_seeds) > 1 else ''}")
-        ax.legend(loc="best", fontsize="medium")
+        seeds_of = dict(zip(curves, n_seeds))
+        handles, names = ax.get_legend_handles_labels()
+        ax.legend(handles, [with_seeds(nm, seeds_of[nm]) if nm in seeds_of else nm for nm in names],
+                  loc="best", fontsize="medium")
         _caption(fig, f"Line: IQM over seeds of each run's mean evaluation score ({score_label(df, [env])}), at the "
                       f"steps every seed reached.\nBand: {ci_text}.", below_in=0.05)
         written += _save(fig, out, f"curve_{_slug(env)}", formats)

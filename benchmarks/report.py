@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.plots import DEFAULT_REPS, _final_at, _seeded, curve_estimates, per_run_scores
+from benchmarks.plots import DEFAULT_REPS, _final_at, _seeded, curve_estimates, per_run_scores, with_seeds
 from benchmarks.scores import score_unit
 from benchmarks.store import DAMAGED, load, load_runs
 
@@ -108,8 +108,7 @@ def _curve_lines(t: pd.DataFrame) -> list[str]:
     seeds = dict(zip(t["algorithm"], t["seeds"]))
     cells = {(r.algorithm, r.env_step): f"{r.iqm:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]"
              for r in t.itertuples(index=False)}
-    lines = ["| env steps | " + " | ".join(f"{lb} ({seeds[lb]} seed{'s' if seeds[lb] > 1 else ''})"
-                                          for lb in labels) + " |",
+    lines = ["| env steps | " + " | ".join(with_seeds(lb, seeds[lb]) for lb in labels) + " |",
              "|---|" + "---|" * len(labels)]
     for step in sorted(set(t["env_step"])):
         lines.append(f"| {_fmt_int(step)} | " + " | ".join(cells.get((lb, step), "—") for lb in labels) + " |")

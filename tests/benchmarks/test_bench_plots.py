@@ -107,7 +107,7 @@ def test_report_curve_table_gives_the_curve_figures_numbers() -> None:
         np.testing.assert_array_equal(rows[["ci_low", "ci_high"]].to_numpy().T, ci)
     assert t[t.algorithm == "tdmpc"]["env_step"].max() == 2000  # 3,000: not every seed got there
     lines = report._curve_lines(t)
-    assert lines[0] == "| env steps | eq-tdmpc-O (5 seeds) | tdmpc (5 seeds) |"
+    assert lines[0] == "| env steps | eq-tdmpc-O (5 seeds) | tdmpc (5 seeds) |" and plots.with_seeds("x", 1) == "x (1 seed)"
     last = lines[-1].strip("|").split("|")
     r = t[(t.algorithm == "eq-tdmpc-O") & (t.env_step == 3000)].iloc[0]
     assert [c.strip() for c in last] == ["3,000", f"{r.iqm:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]", "—"]
@@ -166,6 +166,8 @@ def test_figures_say_what_they_summarize_and_score_axes_are_plain(tmp_path: Path
         if not name.startswith("curve"):
             assert "final score at 3,000 env steps" in text, (name, text)
     agg, curve, prof = saved["aggregate"], saved["curve_GMDP_B-v0"], saved["profile"]
+    legend = [t.get_text() for t in curve.axes[0].get_legend().get_texts()]
+    assert legend == ["eq-tdmpc-O (3 seeds)", "tdmpc (3 seeds)"]  # each curve with its own seed count
     score_axes = [ax.xaxis for ax in agg.axes] + [curve.axes[0].yaxis, prof.axes[0].xaxis]
     for axis in score_axes:
         axis.axes.figure.canvas.draw()
