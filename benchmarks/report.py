@@ -93,8 +93,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
 def curve_table(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int = 0) -> pd.DataFrame:
     """The numbers of ``env``'s sample-efficiency figure: IQM over seeds and its 95% CI per label and eval
     step (the steps all of a label's seeds reached), with the label's number of seeds."""
-    scores = per_run_scores(df[df["env"] == env])
-    n_seeds = scores.groupby("label")["seed"].nunique()
+    n_seeds = df[df["env"] == env].groupby("label")["seed"].nunique()
     rows = [{"algorithm": lb, "seeds": int(n_seeds[lb]), "env_step": int(step), "iqm": float(point[k]),
              "ci_low": float(ci[0, k]), "ci_high": float(ci[1, k])}
             for lb, (steps, point, ci) in curve_estimates(df, env, reps, seed).items()
