@@ -1,6 +1,8 @@
-"""A short smoke-preset training curve of tdmpc and eq-tdmpc (fourier, O), recorded as a regression fixture.
+"""Short smoke-preset training curves of every (algorithm, env) that ``results/reference`` runs, recorded as a
+regression fixture: runs made in different sessions, from different commits, are runs of the same code.
 
-``python tests/agents/smoke_curve.py OUT.json`` records it in a fresh process under the CPU runtime
+``python tests/agents/smoke_curve.py OUT.json [ROOT]`` records it, from the code of the checkout ROOT (by
+default this one; e.g. a ``git worktree`` of an older commit), in a fresh process under the CPU runtime
 settings training runs with (``agents.runtime.configure(1)``: one torch thread, denormals flushed, freed
 memory kept); ``test_smoke_curve.py`` reruns it and compares every number exactly, so a change that moves
 any random stream or any floating-point result of training is caught.
@@ -16,10 +18,18 @@ from pathlib import Path
 from typing import Any
 
 ENV = "GMDP/PointMass3D-1ball-v0"
-# name -> (algo, overrides): the smoke preset, with a log row every 25 agent steps.
-VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "tdmpc": ("tdmpc", {}),
-    "eq-tdmpc-fourier-O": ("eq-tdmpc", {"group": "O", "backend": "fourier"}),
+# name -> (algo, env, overrides): the smoke preset, with a log row every 25 agent steps.
+VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "tdmpc": ("tdmpc", ENV, {}),
+    "eq-tdmpc-fourier-O": ("eq-tdmpc", ENV, {"group": "O", "backend": "fourier"}),
+    "eq-tdmpc-fourier-I": ("eq-tdmpc", ENV, {"group": "I", "backend": "fourier"}),
+    "eq-tdmpc-escnn-O": ("eq-tdmpc", ENV, {"group": "O", "backend": "escnn"}),
+    "tdmpc-aug-O": ("tdmpc-aug", ENV, {"augment": "O"}),
+    "tdmpc-PointMass2D": ("tdmpc", "GMDP/PointMass2D-v0", {}),
+    "eq-tdmpc-fourier-D4-PointMass2D": ("eq-tdmpc", "GMDP/PointMass2D-v0", {"group": "D4", "backend": "fourier"}),
+    "tdmpc-Reacher-easy": ("tdmpc", "GMDP/Reacher-easy-v0", {}),
+    "eq-tdmpc-fourier-D8-Reacher-easy": ("eq-tdmpc", "GMDP/Reacher-easy-v0", {"group": "D8", "backend": "fourier"}),
+    "tdmpc-PointMass3D-2ball": ("tdmpc", "GMDP/PointMass3D-2ball-v0", {}),
 }
 CHUNKS = (600, 600)  # env steps learned before each evaluation (400 of random actions come first)
 LOGGED = ("env_step", "agent_step", "n_updates", "consistency_loss", "reward_loss", "value_loss", "pi_loss",
@@ -33,8 +43,8 @@ def curve(name: str) -> dict[str, Any]:
 
     import agents
 
-    algo, overrides = VARIANTS[name]
-    env, eval_env = gym.make(ENV), gym.make(ENV)
+    algo, env_id, overrides = VARIANTS[name]
+    env, eval_env = gym.make(env_id), gym.make(env_id)
     env.reset(seed=0)
     agent = agents.make(algo, env, preset="smoke", seed=0, log_every=25, **overrides)
     rows: list[dict[str, Any]] = []
@@ -59,15 +69,21 @@ def record_in_subprocess(root: Path) -> dict[str, Any]:
            "print(json.dumps(smoke_curve.record()))"
     out = subprocess.run([sys.executable, "-c", code, str(root), str(Path(__file__).parent)], check=True,
                          capture_output=True, text=True, env={**os.environ},
-                         timeout=900)
+                         timeout=1800)  # 10 variants, escnn's included, on a loaded 2-core machine
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def variants_table() -> dict[str, list[Any]]:
+    """:data:`VARIANTS` as the fixture stores it (JSON lists)."""
+    return {name: [algo, env, overrides] for name, (algo, env, overrides) in VARIANTS.items()}
+
+
 if __name__ == "__main__":
-    root = Path(__file__).resolve().parents[2]
+    root = Path(sys.argv[2]).resolve() if len(sys.argv) > 2 else Path(__file__).resolve().parents[2]
     commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
+                            text=True, check=True).stdout.strip()
     data = {"recorded_from_commit": commit,
-            "how": "python tests/agents/smoke_curve.py OUT.json (fresh process, agents.runtime.configure(1))",
-            "env": ENV, "chunks": list(CHUNKS), "curves": record_in_subprocess(root)}
+            "how": "python tests/agents/smoke_curve.py OUT.json [ROOT] (fresh process, "
+                   "agents.runtime.configure(1))",
+            "variants": variants_table(), "chunks": list(CHUNKS), "curves": record_in_subprocess(root)}
     Path(sys.argv[1]).write_text(json.dumps(data, indent=1) + "\n")

@@ -1,7 +1,10 @@
 """Training is bit-identical to the curve recorded from an earlier commit, under the same runtime settings.
 
-The fixture ``data/smoke_curves.json`` names the commit it was recorded from; rerecord it only for a change
-meant to alter results (``python tests/agents/smoke_curve.py tests/agents/data/smoke_curves.json``).
+It covers every (algorithm, env) that ``results/reference`` runs, so that the runs of one row, made in
+different sessions from different commits, are runs of the same training code. The fixture
+``data/smoke_curves.json`` names the commit it was recorded from; rerecord it only for a change meant to
+alter results (``python tests/agents/smoke_curve.py tests/agents/data/smoke_curves.json``), and then rerun
+the reference sweeps.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ FIXTURE = HERE / "data" / "smoke_curves.json"
 @pytest.mark.slow
 def test_smoke_curves_are_bit_identical_to_the_recorded_ones() -> None:
     recorded = json.loads(FIXTURE.read_text())
-    assert recorded["env"] == smoke_curve.ENV and recorded["chunks"] == list(smoke_curve.CHUNKS)
+    assert recorded["variants"] == smoke_curve.variants_table() and recorded["chunks"] == list(smoke_curve.CHUNKS)
     now = smoke_curve.record_in_subprocess(HERE.parents[1])
     assert set(now) == set(recorded["curves"]) == set(smoke_curve.VARIANTS)
     for name, curve in recorded["curves"].items():
