@@ -65,12 +65,15 @@ def record() -> dict[str, Any]:
 
 def record_in_subprocess(root: Path) -> dict[str, Any]:
     """:func:`record` in a fresh interpreter importing the code under ``root``."""
-    code = "import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import smoke_curve; " \
-           "print(json.dumps(smoke_curve.record()))"
+    code = "import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import smoke_curve, agents; " \
+           "print(json.dumps({'agents': agents.__file__, 'curves': smoke_curve.record()}))"
     out = subprocess.run([sys.executable, "-c", code, str(root), str(Path(__file__).parent)], check=True,
                          capture_output=True, text=True, env={**os.environ},
                          timeout=1800)  # 10 variants, escnn's included, on a loaded 2-core machine
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    if not Path(got["agents"]).resolve().is_relative_to(Path(root).resolve()):
+        raise RuntimeError(f"recorded {got['agents']}, not the agents package under {root}")
+    return got["curves"]
 
 
 def variants_table() -> dict[str, list[Any]]:
