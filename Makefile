@@ -26,7 +26,10 @@ sysdeps:
 # (the default index serves the large CUDA build on Linux).
 TORCH_INDEX_URL ?=
 
-$(STAMP): pyproject.toml | sysdeps
+# CONSTRAINTS: the versions the committed reference results ran with (empty: the newest that pyproject allows).
+CONSTRAINTS ?= constraints.txt
+
+$(STAMP): pyproject.toml $(CONSTRAINTS) | sysdeps
 	@test -x $(VPY) || { echo "==> creating $(VENV) with $(PY)"; $(PY) -m venv $(VENV); }
 	@echo "==> updating pip"
 	$(VPY) -m pip install -q -U pip
@@ -34,7 +37,7 @@ $(STAMP): pyproject.toml | sysdeps
 	@echo "==> installing $(TORCH_SPEC)$(if $(TORCH_INDEX_URL), from $(TORCH_INDEX_URL)) (the largest download)"
 	$(VPY) -m pip install $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL)) "$(TORCH_SPEC)"
 	@echo "==> installing gmdp and its extras .[all] (editable)"
-	$(VPY) -m pip install -e ".[all]"
+	$(VPY) -m pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e ".[all]"
 	@touch $(STAMP)
 	@echo "==> installed: run $(VENV)/bin/gmdp-bench, or 'source $(VENV)/bin/activate' first"
 

@@ -4,13 +4,20 @@ regression fixture: runs made in different sessions, from different commits, are
 ``python tests/agents/smoke_curve.py OUT.json [ROOT]`` records it, from the code of the checkout ROOT (by
 default this one; e.g. a ``git worktree`` of an older commit), in a fresh process under the CPU runtime
 settings training runs with (``agents.runtime.configure(1)``: one torch thread, denormals flushed, freed
-memory kept); ``test_smoke_curve.py`` reruns it and compares every number exactly, so a change that moves
-any random stream or any floating-point result of training is caught.
+memory kept); ``test_smoke_curve.py`` reruns it and compares every number (:func:`mismatches`), so a
+change that moves any random stream or any floating-point result of training is caught.
+
+Why "to 1e-6" and not bit for bit: the same commit, torch and numpy give last-bit differences on other CPUs.
+On an AVX-512 machine (2026-12-20) every float32 training number of the fixture recorded elsewhere was
+identical except escnn's (from the 11th log row, 2e-8 relative at most), and the float64 evaluation returns
+differed by up to 2e-13 relative (sums of dm_control's Gaussian rewards: numpy's exp picks its SIMD kernel
+by CPU). A change of the code moves them far more: the control test changes the learning rate by 0.1%.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -36,14 +43,19 @@ LOGGED = ("env_step", "agent_step", "n_updates", "consistency_loss", "reward_los
           "total_loss", "weighted_loss", "grad_norm", "horizon", "std_floor", "episode_return")
 
 
-def curve(name: str) -> dict[str, Any]:
-    """Train variant ``name`` for ``CHUNKS``; its log rows (timings left out) and its eval returns."""
+REL_TOL = 1e-6  # float rounding across CPUs (above); a 0.1% change of the learning rate moves far more
+
+
+def curve(name: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train variant ``name`` (its overrides updated with ``extra``) for ``CHUNKS``; its log rows (timings
+    left out) and its eval returns."""
     import gymnasium as gym
     import gmdp_envs  # noqa: F401  (registers the envs)
 
     import agents
 
     algo, env_id, overrides = VARIANTS[name]
+    overrides = {**overrides, **(extra or {})}
     env, eval_env = gym.make(env_id), gym.make(env_id)
     env.reset(seed=0)
     agent = agents.make(algo, env, preset="smoke", seed=0, log_every=25, **overrides)
@@ -55,25 +67,45 @@ def curve(name: str) -> dict[str, Any]:
     return {"train": rows, "eval": evals}
 
 
-def record() -> dict[str, Any]:
-    """Every variant's curve, under the runtime settings of a training run (changes this process)."""
+def record(names: list[str] | None = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The curves of ``names`` (default: every variant), under the runtime settings of a training run
+    (changes this process)."""
     from agents import runtime
 
     runtime.configure(1)
-    return {name: curve(name) for name in VARIANTS}
+    return {name: curve(name, extra) for name in (names or VARIANTS)}
 
 
-def record_in_subprocess(root: Path) -> dict[str, Any]:
+def record_in_subprocess(root: Path, names: list[str] | None = None,
+                         extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """:func:`record` in a fresh interpreter importing the code under ``root``."""
     code = "import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import smoke_curve, agents; " \
-           "print(json.dumps({'agents': agents.__file__, 'curves': smoke_curve.record()}))"
-    out = subprocess.run([sys.executable, "-c", code, str(root), str(Path(__file__).parent)], check=True,
+           "args = json.loads(sys.argv[3]); " \
+           "print(json.dumps({'agents': agents.__file__, 'curves': smoke_curve.record(*args)}))"
+    args = json.dumps([names, extra])
+    out = subprocess.run([sys.executable, "-c", code, str(root), str(Path(__file__).parent), args], check=True,
                          capture_output=True, text=True, env={**os.environ},
                          timeout=1800)  # 10 variants, escnn's included, on a loaded 2-core machine
     got = json.loads(out.stdout.strip().splitlines()[-1])
     if not Path(got["agents"]).resolve().is_relative_to(Path(root).resolve()):
         raise RuntimeError(f"recorded {got['agents']}, not the agents package under {root}")
     return got["curves"]
+
+
+def mismatches(now: Any, recorded: Any, path: str = "") -> list[str]:
+    """Where two curves differ: ints, strings and structure exactly, floats beyond :data:`REL_TOL`."""
+    if isinstance(recorded, dict) and isinstance(now, dict):
+        if now.keys() != recorded.keys():
+            return [f"{path}: keys {sorted(now)} != {sorted(recorded)}"]
+        return [m for k in recorded for m in mismatches(now[k], recorded[k], f"{path}.{k}")]
+    if isinstance(recorded, list) and isinstance(now, list):
+        if len(now) != len(recorded):
+            return [f"{path}: length {len(now)} != {len(recorded)}"]
+        return [m for i, (a, b) in enumerate(zip(now, recorded)) for m in mismatches(a, b, f"{path}[{i}]")]
+    if isinstance(recorded, float) and isinstance(now, float):
+        close = math.isclose(now, recorded, rel_tol=REL_TOL, abs_tol=0.0)
+        return [] if close else [f"{path}: {now!r} != {recorded!r}"]
+    return [] if type(now) is type(recorded) and now == recorded else [f"{path}: {now!r} != {recorded!r}"]
 
 
 def variants_table() -> dict[str, list[Any]]:

@@ -1,10 +1,12 @@
-"""Training is bit-identical to the curve recorded from an earlier commit, under the same runtime settings.
+"""Training equals the curve recorded from an earlier commit, under the same runtime settings.
 
 It covers every (algorithm, env) that ``results/reference`` runs, so that the runs of one row, made in
-different sessions from different commits, are runs of the same training code. The fixture
-``data/smoke_curves.json`` names the commit it was recorded from; rerecord it only for a change meant to
-alter results (``python tests/agents/smoke_curve.py tests/agents/data/smoke_curves.json``), and then rerun
-the reference sweeps.
+different sessions from different commits, are runs of the same training code. Numbers are compared to
+float rounding across CPUs (``smoke_curve.REL_TOL``, which ``smoke_curve`` explains); the control shows that
+a 0.1% change of the learning rate is caught. The fixture ``data/smoke_curves.json`` names the commit it
+was recorded from; rerecord it only for a change meant to alter results
+(``python tests/agents/smoke_curve.py tests/agents/data/smoke_curves.json``), and then rerun the reference
+sweeps.
 """
 
 from __future__ import annotations
@@ -20,13 +22,37 @@ HERE = Path(__file__).resolve().parent
 FIXTURE = HERE / "data" / "smoke_curves.json"
 
 
+def recorded() -> dict:
+    return json.loads(FIXTURE.read_text())
+
+
 @pytest.mark.slow
-def test_smoke_curves_are_bit_identical_to_the_recorded_ones() -> None:
-    recorded = json.loads(FIXTURE.read_text())
-    assert recorded["variants"] == smoke_curve.variants_table() and recorded["chunks"] == list(smoke_curve.CHUNKS)
+def test_smoke_curves_equal_the_recorded_ones() -> None:
+    fixture = recorded()
+    assert fixture["variants"] == smoke_curve.variants_table() and fixture["chunks"] == list(smoke_curve.CHUNKS)
     now = smoke_curve.record_in_subprocess(HERE.parents[1])
-    assert set(now) == set(recorded["curves"]) == set(smoke_curve.VARIANTS)
-    for name, curve in recorded["curves"].items():
+    assert set(now) == set(fixture["curves"]) == set(smoke_curve.VARIANTS)
+    for name, curve in fixture["curves"].items():
         assert len(curve["train"]) > 10 and any("consistency_loss" in r for r in curve["train"])
-        assert now[name]["eval"] == curve["eval"], name  # floats compared exactly (JSON keeps every bit)
-        assert now[name]["train"] == curve["train"], name
+        assert smoke_curve.mismatches(now[name], curve, name) == []
+
+
+@pytest.mark.slow
+def test_a_small_change_of_training_is_caught() -> None:
+    """The control: the learning rate 0.1% higher moves the curve beyond the tolerance."""
+    from agents.tdmpc.config import TDMPCConfig
+
+    now = smoke_curve.record_in_subprocess(HERE.parents[1], ["tdmpc"], {"lr": TDMPCConfig().lr * 1.001})
+    assert smoke_curve.mismatches(now["tdmpc"], recorded()["curves"]["tdmpc"], "tdmpc") != []
+
+
+def test_mismatches_tolerates_rounding_only() -> None:
+    base = {"train": [{"n": 3, "loss": 0.25}], "eval": [[600, [1e-23]]]}
+    assert smoke_curve.mismatches(base, base) == []
+    assert smoke_curve.mismatches({"train": [{"n": 3, "loss": 0.25 * (1 + 1e-9)}], "eval": [[600, [1e-23]]]},
+                                  base) == []
+    assert smoke_curve.mismatches({"train": [{"n": 3, "loss": 0.25 * (1 + 1e-5)}], "eval": [[600, [1e-23]]]},
+                                  base) == [".train[0].loss: 0.2500025 != 0.25"]
+    assert smoke_curve.mismatches({"train": [{"n": 4, "loss": 0.25}], "eval": [[600, [1e-23]]]}, base) != []
+    assert smoke_curve.mismatches({"train": [], "eval": [[600, [1e-23]]]}, base) != []
+    assert smoke_curve.mismatches({"train": [{"n": 3}], "eval": [[600, [1e-23]]]}, base) != []
