@@ -21,6 +21,7 @@ import math
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -78,14 +79,24 @@ def record(names: list[str] | None = None, extra: dict[str, Any] | None = None) 
 
 def record_in_subprocess(root: Path, names: list[str] | None = None,
                          extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """:func:`record` in a fresh interpreter importing the code under ``root``."""
+    """:func:`record` in fresh interpreters importing the code under ``root``: the variants are split over
+    up to two processes run side by side (one torch thread each; the curves do not depend on the split)."""
+    names = list(names or VARIANTS)
+    n_proc = max(1, min(2, os.cpu_count() or 1, len(names)))
+    with ThreadPoolExecutor(n_proc) as pool:
+        parts = list(pool.map(lambda part: _record_one_process(root, part, extra),
+                              [names[i::n_proc] for i in range(n_proc)]))
+    return {name: curve for part in parts for name, curve in part.items()}
+
+
+def _record_one_process(root: Path, names: list[str], extra: dict[str, Any] | None) -> dict[str, Any]:
     code = "import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import smoke_curve, agents; " \
            "args = json.loads(sys.argv[3]); " \
            "print(json.dumps({'agents': agents.__file__, 'curves': smoke_curve.record(*args)}))"
     args = json.dumps([names, extra])
     out = subprocess.run([sys.executable, "-c", code, str(root), str(Path(__file__).parent), args], check=True,
                          capture_output=True, text=True, env={**os.environ},
-                         timeout=1800)  # 10 variants, escnn's included, on a loaded 2-core machine
+                         timeout=1800)  # up to 5 variants, escnn's included, on a loaded 2-core machine
     got = json.loads(out.stdout.strip().splitlines()[-1])
     if not Path(got["agents"]).resolve().is_relative_to(Path(root).resolve()):
         raise RuntimeError(f"recorded {got['agents']}, not the agents package under {root}")
