@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
         cmd = sub.add_parser(name, help=help_, description=description)
         cmd.add_argument("dir", metavar="DIR")
         cmd.add_argument("--out", metavar=out, help=out_help)
+        if name == "plot":
+            cmd.add_argument("--envs", help="comma list of the env ids to plot (default: every env of DIR); the "
+                                            "aggregates need an env that every algorithm of them ran")
         _add_bootstrap_args(cmd)
     return p
 
@@ -288,7 +291,10 @@ def cmd_plot(a: argparse.Namespace) -> int:
     try:
         root = _existing_dir(a.dir)
         out = Path(a.out) if a.out else root / "plots"
-        paths = make_plots(root, out, reps=a.reps, seed=a.seed)
+        envs = [e.strip() for e in a.envs.split(",") if e.strip()] if a.envs is not None else None
+        if envs == []:
+            raise ValueError(f"--envs {a.envs!r} names no env")
+        paths = make_plots(root, out, reps=a.reps, seed=a.seed, envs=envs)
     except (SpecError, ValueError) as e:
         return _fail(str(e).splitlines()[0])
     for p in paths:

@@ -87,6 +87,8 @@ def _final_scores(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str], d
         warnings.warn(f"envs scored by raw returns (they declare no maximum) are left out of the aggregates "
                       f"over normalized ones: {raw}", stacklevel=stacklevel_outside(_PACKAGE_DIR))
         envs = [e for e in envs if e not in raw]
+    if not envs:
+        return {}, [], {}
     out: dict[str, np.ndarray] = {}
     steps: dict[tuple[str, str], int] = {}
     for lb in labels:
@@ -278,13 +280,15 @@ def _caption(fig: Any, text: str, below_in: float, x: float = 0.5) -> None:
 
 
 def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.PathLike[str],
-               reps: int = DEFAULT_REPS, seed: int = 0, formats: Sequence[str] = ("png", "pdf")
-               ) -> list[Path]:
+               reps: int = DEFAULT_REPS, seed: int = 0, formats: Sequence[str] = ("png", "pdf"),
+               envs: Sequence[str] | None = None) -> list[Path]:
     """Write every figure of the store (or long DataFrame) ``data`` into ``out_dir``; returns the paths.
 
     Figures: ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``curve_<env>`` (IQM vs env steps,
     one per env), ``profile`` (performance profiles), ``improvement`` (P(variant > tdmpc) for eq-tdmpc and
-    tdmpc-aug; only when both exist).
+    tdmpc-aug; only when both exist). ``envs``: plot only these envs of ``data`` (default: all). The
+    aggregate, profile and improvement figures need an env that every algorithm ran; without one only
+    the curves are written (with a warning).
     Each is titled with its env(s), the step it summarizes and its seeds, and captioned with what its bands
     and intervals are. The same data gives byte-identical files.
     """
@@ -297,31 +301,40 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     df = _as_frame(data)
     if not len(df):
         raise ValueError(f"no evaluation results found in {data if not isinstance(data, pd.DataFrame) else 'frame'}")
+    colors = _colors(df["label"].unique())  # of the whole store: a label keeps its color in every subset
+    if envs is not None:
+        unknown = sorted(set(envs) - set(df["env"]))
+        if unknown:
+            raise ValueError(f"no evaluation results of {', '.join(unknown)}; the envs here: "
+                             f"{', '.join(sorted(df['env'].unique()))}")
+        df = df[df["env"].isin(envs)]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    colors = _colors(df["label"].unique())
     written: list[Path] = []
-    mats, envs, steps = _final_scores(df)
-    title = _final_title(envs, steps, mats)
+    mats, common, steps = _final_scores(df)
+    title = _final_title(common, steps, mats) if mats else ""
     ci_text = f"95% stratified-bootstrap confidence intervals over runs (rliable, {reps} reps)"
-
-    point, interval = aggregate_estimates(df, reps, seed)
-    labels = sorted(point)
-    aggregated = final_score_matrices(df)[1]
-    fig, axes = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
-                                                   colors=colors, xlabel=score_label(df, aggregated).capitalize(),
-                                                   subfigure_width=3.6,
-                                                   # at least ~2 in tall, so the x label clears the ticks
-                                                   row_height=max(0.5, 2.0 / len(labels)),
-                                                   xlabel_y_coordinate=-0.15)
-    for ax in np.ravel(axes):
-        _score_axis(ax.xaxis, step=0.5)  # four panels side by side: fewer ticks
-    # rliable centres its x label at 0.4 of the figure's width and titles each metric: align with those.
-    _title(fig, title, above_in=0.45, x=0.4)
-    _caption(fig, f"Bars: {ci_text}; line: point estimate. Optimality gap = 1 - score, lower is better.",
-             below_in=0.75, x=0.4)
-    written += _save(fig, out, "aggregate", formats)
-    plt.close(fig)
+    if not mats:
+        warnings.warn("no env was run by every algorithm here: only the curves are written, not the aggregate, "
+                      "profile and improvement figures (plot a subset of the envs for those)",
+                      stacklevel=stacklevel_outside(_PACKAGE_DIR))
+    else:
+        point, interval = aggregate_estimates(df, reps, seed)
+        labels = sorted(point)
+        fig, axes = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
+                                                       colors=colors, xlabel=score_label(df, common).capitalize(),
+                                                       subfigure_width=3.6,
+                                                       # at least ~2 in tall, so the x label clears the ticks
+                                                       row_height=max(0.5, 2.0 / len(labels)),
+                                                       xlabel_y_coordinate=-0.15)
+        for ax in np.ravel(axes):
+            _score_axis(ax.xaxis, step=0.5)  # four panels side by side: fewer ticks
+        # rliable centres its x label at 0.4 of the figure's width and titles each metric: align with those.
+        _title(fig, title, above_in=0.45, x=0.4)
+        _caption(fig, f"Bars: {ci_text}; line: point estimate. Optimality gap = 1 - score, lower is better.",
+                 below_in=0.75, x=0.4)
+        written += _save(fig, out, "aggregate", formats)
+        plt.close(fig)
 
     for env in sorted(df["env"].unique()):
         curves = curve_estimates(df, env, reps, seed)
@@ -345,10 +358,12 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
         written += _save(fig, out, f"curve_{_slug(env)}", formats)
         plt.close(fig)
 
+    if not mats:
+        return written
     taus, profiles, cis = profile_estimates(df, reps=reps, seed=seed)
     fig, ax = plt.subplots(figsize=(7, 5))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, colors=colors, ax=ax,
-                                         xlabel=score_label(df, aggregated).capitalize() + r" $\tau$",
+                                         xlabel=score_label(df, common).capitalize() + r" $\tau$",
                                          ylabel=r"Fraction of runs with score $> \tau$",
                                          labelsize="large", ticklabelsize="large")
     _score_axis(ax.xaxis)

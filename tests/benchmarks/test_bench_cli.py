@@ -210,3 +210,18 @@ def test_status_plot_report_name_a_damaged_run_in_one_line_and_go_on(tmp_path: P
         assert main(["plot", str(tmp_path), "--out", str(tmp_path / "plots"), "--reps", "50"]) == 0
     assert [rec.getMessage() for rec in caplog.records if "damaged" in rec.getMessage()] == [warning]
     assert (tmp_path / "plots" / "aggregate.png").stat().st_size > 1000
+
+
+def test_plot_envs_names_an_unknown_or_empty_selection(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from benchmarks.store import RunFiles
+
+    f = RunFiles(tmp_path / "tdmpc_0")
+    f.dir.mkdir()
+    f.write_meta({"algo": "tdmpc", "group": None, "env": ENV3D, "seed": 0, "preset": "smoke", "overrides": {},
+                  "status": "done", "env_steps": 500, "steps": 500, "max_return": 1000.0})
+    f.put_eval(500, [100.0], wall_time=0.0)
+    for envs, message in (("GMDP/Nope-v0", f"no evaluation results of GMDP/Nope-v0; the envs here: {ENV3D}"),
+                          (" , ", "--envs ' , ' names no env")):
+        assert main(["plot", str(tmp_path), "--out", str(tmp_path / "plots"), "--envs", envs]) == 2
+        assert capsys.readouterr().err.strip() == f"gmdp-bench: error: {message}"
+    assert not (tmp_path / "plots").exists()

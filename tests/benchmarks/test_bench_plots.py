@@ -262,6 +262,23 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
     assert row.rstrip().endswith("| — |")
 
 
+@pytest.mark.filterwarnings("ignore:envs not run by every algorithm")
+def test_without_a_common_env_only_the_curves_are_written(tmp_path: Path) -> None:
+    df = _frame(n_seeds=2)
+    df = df[((df.label == "tdmpc") & (df.env == ENVS[0])) | ((df.label == "eq-tdmpc-O") & (df.env == ENVS[1]))]
+    with pytest.warns(UserWarning, match="only the curves are written"):
+        paths = plots.make_plots(df, tmp_path, reps=50, seed=0, formats=("png",))
+    assert sorted(p.name for p in paths) == ["curve_GMDP_A-v0.png", "curve_GMDP_B-v0.png"]
+
+
+def test_envs_selects_what_is_plotted_and_names_an_unknown_one(tmp_path: Path) -> None:
+    paths = plots.make_plots(_frame(n_seeds=2), tmp_path, reps=50, seed=0, formats=("png",), envs=[ENVS[1]])
+    assert sorted(p.name for p in paths) == sorted(f"{s}.png" for s in ("aggregate", "curve_GMDP_B-v0", "profile",
+                                                                          "improvement"))
+    with pytest.raises(ValueError, match=r"no evaluation results of GMDP/C-v0; the envs here: GMDP/A-v0, GMDP/B-v0"):
+        plots.make_plots(_frame(n_seeds=2), tmp_path, reps=50, envs=["GMDP/C-v0"])
+
+
 def test_left_out_envs_warn_at_the_callers_line() -> None:
     df = _frame(n_seeds=2)
     df = df[~((df.label == "tdmpc") & (df.env == ENVS[1]))]  # B-v0 run by one algorithm only
