@@ -284,11 +284,11 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
                envs: Sequence[str] | None = None) -> list[Path]:
     """Write every figure of the store (or long DataFrame) ``data`` into ``out_dir``; returns the paths.
 
-    Figures: ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``curve_<env>`` (IQM vs env steps,
-    one per env), ``profile`` (performance profiles), ``improvement`` (P(variant > tdmpc) for eq-tdmpc and
-    tdmpc-aug; only when both exist). ``envs``: plot only these envs of ``data`` (default: all). The
-    aggregate, profile and improvement figures need an env that every algorithm ran; without one only
-    the curves are written (with a warning).
+    Figures: ``curve_<env>`` (IQM vs env steps, one per env), and over the envs every algorithm ran:
+    ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``profile`` (performance profiles),
+    ``improvement`` (P(variant > tdmpc) for eq-tdmpc and tdmpc-aug; only when both exist). Where no env
+    was run by every algorithm (a store of several tiers), those three are drawn per env instead
+    (``aggregate_<env>``, ...), with a warning. ``envs``: plot only these envs of ``data`` (default: all).
     Each is titled with its env(s), the step it summarizes and its seeds, and captioned with what its bands
     and intervals are. The same data gives byte-identical files.
     """
@@ -310,31 +310,16 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
         df = df[df["env"].isin(envs)]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    mats, common, steps = _final_scores(df)
-    title = _final_title(common, steps, mats) if mats else ""
     ci_text = f"95% stratified-bootstrap confidence intervals over runs (rliable, {reps} reps)"
-    if not mats:
-        warnings.warn("no env was run by every algorithm here: only the curves are written, not the aggregate, "
-                      "profile and improvement figures (plot a subset of the envs for those)",
-                      stacklevel=stacklevel_outside(_PACKAGE_DIR))
+    written: list[Path] = []
+    if _final_scores(df)[0]:
+        parts = [(df, "")]
     else:
-        point, interval = aggregate_estimates(df, reps, seed)
-        labels = sorted(point)
-        fig, axes = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
-                                                       colors=colors, xlabel=score_label(df, common).capitalize(),
-                                                       subfigure_width=3.6,
-                                                       # at least ~2 in tall, so the x label clears the ticks
-                                                       row_height=max(0.5, 2.0 / len(labels)),
-                                                       xlabel_y_coordinate=-0.15)
-        for ax in np.ravel(axes):
-            _score_axis(ax.xaxis, step=0.5)  # four panels side by side: fewer ticks
-        # rliable centres its x label at 0.4 of the figure's width and titles each metric: align with those.
-        _title(fig, title, above_in=0.45, x=0.4)
-        _caption(fig, f"Bars: {ci_text}; line: point estimate. Optimality gap = 1 - score, lower is better.",
-                 below_in=0.75, x=0.4)
-        written += _save(fig, out, "aggregate", formats)
-        plt.close(fig)
+        warnings.warn("no env was run by every algorithm here: the aggregate, profile and improvement figures "
+                      "are drawn per env", stacklevel=stacklevel_outside(_PACKAGE_DIR))
+        parts = [(df[df["env"] == env], f"_{_slug(env)}") for env in sorted(df["env"].unique())]
+    for part, suffix in parts:
+        written += _final_figures(part, out, suffix, colors, ci_text, reps, seed, formats)
 
     for env in sorted(df["env"].unique()):
         curves = curve_estimates(df, env, reps, seed)
@@ -357,9 +342,35 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
                       f"steps every seed reached.\nBand: {ci_text}.", below_in=0.05)
         written += _save(fig, out, f"curve_{_slug(env)}", formats)
         plt.close(fig)
+    return written
 
-    if not mats:
-        return written
+
+def _final_figures(df: pd.DataFrame, out: Path, suffix: str, colors: Mapping[str, Any], ci_text: str, reps: int,
+                   seed: int, formats: Sequence[str]) -> list[Path]:
+    """make_plots' figures of final scores over the envs every algorithm of ``df`` ran, each name + ``suffix``."""
+    import matplotlib.pyplot as plt
+    from rliable import plot_utils
+
+    mats, common, steps = _final_scores(df)
+    title = _final_title(common, steps, mats)
+    written: list[Path] = []
+    point, interval = aggregate_estimates(df, reps, seed)
+    labels = sorted(point)
+    fig, axes = plot_utils.plot_interval_estimates(point, interval, list(METRIC_NAMES), algorithms=labels,
+                                                   colors=colors, xlabel=score_label(df, common).capitalize(),
+                                                   subfigure_width=3.6,
+                                                   # at least ~2 in tall, so the x label clears the ticks
+                                                   row_height=max(0.5, 2.0 / len(labels)),
+                                                   xlabel_y_coordinate=-0.15)
+    for ax in np.ravel(axes):
+        _score_axis(ax.xaxis, step=0.5)  # four panels side by side: fewer ticks
+    # rliable centres its x label at 0.4 of the figure's width and titles each metric: align with those.
+    _title(fig, title, above_in=0.45, x=0.4)
+    _caption(fig, f"Bars: {ci_text}; line: point estimate. Optimality gap = 1 - score, lower is better.",
+             below_in=0.75, x=0.4)
+    written += _save(fig, out, f"aggregate{suffix}", formats)
+    plt.close(fig)
+
     taus, profiles, cis = profile_estimates(df, reps=reps, seed=seed)
     fig, ax = plt.subplots(figsize=(7, 5))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, colors=colors, ax=ax,
@@ -371,7 +382,7 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     ax.set_title(title)
     ax.legend(loc="best", fontsize="medium")
     _caption(fig, f"Band: {ci_text}.", below_in=0.05)
-    written += _save(fig, out, "profile", formats)
+    written += _save(fig, out, f"profile{suffix}", formats)
     plt.close(fig)
 
     p_imp, ci_imp = improvement_estimates(df, reps, seed)
@@ -381,6 +392,6 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
         _title(fig, title, above_in=0.45)  # above rliable's "Algorithm X / Y" headers
         _caption(fig, "P(X > Y): probability that a run of X has a higher final score than a run of Y.\n"
                       f"Bars: {ci_text}; line: point estimate.", below_in=0.5)
-        written += _save(fig, out, "improvement", formats)
+        written += _save(fig, out, f"improvement{suffix}", formats)
         plt.close(fig)
     return written

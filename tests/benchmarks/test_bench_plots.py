@@ -263,12 +263,14 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
 
 
 @pytest.mark.filterwarnings("ignore:envs not run by every algorithm")
-def test_without_a_common_env_only_the_curves_are_written(tmp_path: Path) -> None:
+def test_without_a_common_env_the_final_figures_are_drawn_per_env(tmp_path: Path) -> None:
     df = _frame(n_seeds=2)
     df = df[((df.label == "tdmpc") & (df.env == ENVS[0])) | ((df.label == "eq-tdmpc-O") & (df.env == ENVS[1]))]
-    with pytest.warns(UserWarning, match="only the curves are written"):
+    with pytest.warns(UserWarning, match="drawn per env"):
         paths = plots.make_plots(df, tmp_path, reps=50, seed=0, formats=("png",))
-    assert sorted(p.name for p in paths) == ["curve_GMDP_A-v0.png", "curve_GMDP_B-v0.png"]
+    # A-v0: tdmpc only (no improvement figure); B-v0: eq-tdmpc-O only
+    assert sorted(p.name for p in paths) == sorted(f"{stem}_{env}.png" for stem in ("aggregate", "profile", "curve")
+                                                   for env in ("GMDP_A-v0", "GMDP_B-v0"))
 
 
 def test_envs_selects_what_is_plotted_and_names_an_unknown_one(tmp_path: Path) -> None:
