@@ -60,9 +60,10 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
-def git_info() -> dict[str, Any]:
-    """Commit of the source tree the package runs from, and whether it has uncommitted changes."""
-    root = Path(__file__).resolve().parent.parent
+def git_info(root: Path | None = None) -> dict[str, Any]:
+    """Commit of the source tree the package runs from (or of ``root``), whether it has uncommitted changes,
+    and which files."""
+    root = root or Path(__file__).resolve().parent.parent
     def git(*args: str) -> str | None:
         try:
             r = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
@@ -71,13 +72,29 @@ def git_info() -> dict[str, Any]:
         return r.stdout.strip() if r.returncode == 0 else None
     commit = git("rev-parse", "HEAD")
     status = git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": commit, "dirty": None if status is None else bool(status)}
+    out: dict[str, Any] = {"commit": commit, "dirty": None if status is None else bool(status)}
+    if status:
+        out["modified"] = sorted(line.split(maxsplit=1)[1] for line in status.splitlines())  # "XY path"
+    return out
 
 
 def host_info() -> dict[str, Any]:
-    """Where the run ran."""
+    """Where the run ran; the CPU model too, since float rounding (numpy's SIMD kernels) depends on it."""
     return {"hostname": socket.gethostname(), "platform": platform.platform(),
-            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+            "cpu_model": cpu_model()}
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name: from /proc/cpuinfo on Linux, platform.processor() elsewhere (None if unknown)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
 
 
 def eval_seed(seed: int, env_step: int) -> int:
