@@ -168,3 +168,23 @@ def test_the_checks_can_fail() -> None:
                 ["python", "examples/sb3_sac_symmetry.py", "--env", "CartPole-v1"], ["curl", "x"]):
         with pytest.raises((AssertionError, SystemExit, ValueError)):
             check_command(bad)
+
+
+LINK = re.compile(r"\]\(([^)\s]+)\)")  # the target of a markdown link or image
+DOCS = [README, ROOT / "ARCHITECTURE.md", ROOT / "results" / "README.md", ROOT / "results" / "reference" / "README.md"]
+
+
+def broken_links(doc: Path, text: str) -> list[str]:
+    """The relative link and image targets of ``text`` (a document at ``doc``) that name no file or folder."""
+    targets = [t.split("#", 1)[0] for t in LINK.findall(text) if not re.match(r"[a-z]+:", t)]
+    return [t for t in targets if t and not (doc.parent / t).exists()]
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_relative_link_and_figure_exists(doc: Path) -> None:
+    assert broken_links(doc, doc.read_text()) == []
+
+
+def test_a_missing_figure_is_found() -> None:
+    text = "![curve](results/reference/plots/curve_GMDP_Nope-v0.png) [ok](README.md#install) [web](https://x.org/a)"
+    assert broken_links(README, text) == ["results/reference/plots/curve_GMDP_Nope-v0.png"]
