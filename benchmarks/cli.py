@@ -140,8 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("dir", metavar="DIR")
         cmd.add_argument("--out", metavar=out, help=out_help)
         if name == "plot":
-            cmd.add_argument("--envs", help="comma list of the env ids to plot (default: every env of DIR); the "
-                                            "aggregates need an env that every algorithm of them ran")
+            cmd.add_argument("--envs", help="comma list of the env ids to plot (default: every env of DIR)")
         _add_bootstrap_args(cmd)
     return p
 
