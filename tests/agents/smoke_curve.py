@@ -4,14 +4,19 @@ regression fixture: runs made in different sessions, from different commits, are
 ``python tests/agents/smoke_curve.py OUT.json [ROOT]`` records it, from the code of the checkout ROOT (by
 default this one; e.g. a ``git worktree`` of an older commit), in a fresh process under the CPU runtime
 settings training runs with (``agents.runtime.configure(1)``: one torch thread, denormals flushed, freed
-memory kept); ``test_smoke_curve.py`` reruns it and compares every number (:func:`mismatches`), so a
-change that moves any random stream or any floating-point result of training is caught.
+memory kept); ``test_smoke_curve.py`` reruns it and compares it (:func:`curve_mismatches`), so a change
+that moves any random stream or any floating-point result of the first updates is caught.
 
-Why "to 1e-6" and not bit for bit: the same commit, torch and numpy give last-bit differences on other CPUs.
-On an AVX-512 machine (2026-12-20) every float32 training number of the fixture recorded elsewhere was
-identical except escnn's (from the 11th log row, 2e-8 relative at most), and the float64 evaluation returns
-differed by up to 2e-13 relative (sums of dm_control's Gaussian rewards: numpy's exp picks its SIMD kernel
-by CPU). A change of the code moves them far more: the control test changes the learning rate by 0.1%.
+What is compared, and why not bit for bit: on the CPU that recorded it the curve repeats bit for bit, but
+other CPUs round float32 differently (torch's and numpy's kernels are picked per CPU), and training then
+amplifies the difference, as it would a change of seed. Measured against the fixture (2026-12-20): an AMD
+EPYC (AVX-512) agreed to 2e-8 relative everywhere; an Intel Xeon (AVX-512) to 3e-6 in the log rows of the
+first 45 updates (up to env step 500) and 2e-5 at 70, after which its tdmpc, eq-tdmpc I and 2-ball curves
+reach O(1) differences, and eq-tdmpc I's first evaluation (250 plans an episode) 2e-3. So the floats of
+the rows up to env step :data:`COMPARED_UNTIL` are held to :data:`REL_TOL`; every row's bookkeeping and
+schedules (steps, update counts, horizon, std floor) exactly; the later losses and the evaluation returns
+only for being there and finite. A change of the code moves the first rows far more than the rounding:
+the learning rate 0.1% higher moves them by 7e-4 to 0.7 (the control test), 0.01% higher by 7e-5 to 0.5.
 """
 
 from __future__ import annotations
@@ -44,7 +49,9 @@ LOGGED = ("env_step", "agent_step", "n_updates", "consistency_loss", "reward_los
           "total_loss", "weighted_loss", "grad_norm", "horizon", "std_floor", "episode_return")
 
 
-REL_TOL = 1e-6  # float rounding across CPUs (above); a 0.1% change of the learning rate moves far more
+REL_TOL = 1e-4  # float rounding across CPUs in the first rows: 3e-6 at most (above)
+COMPARED_UNTIL = 500  # env steps: the log rows of the first 45 updates, before rounding has grown
+EXACT = ("env_step", "agent_step", "n_updates", "horizon", "std_floor")  # bookkeeping and schedules
 
 
 def curve(name: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -103,20 +110,40 @@ def _record_one_process(root: Path, names: list[str], extra: dict[str, Any] | No
     return got["curves"]
 
 
-def mismatches(now: Any, recorded: Any, path: str = "") -> list[str]:
-    """Where two curves differ: ints, strings and structure exactly, floats beyond :data:`REL_TOL`."""
+def mismatches(now: Any, recorded: Any, path: str = "", rel_tol: float = REL_TOL) -> list[str]:
+    """Where two values differ: ints, strings and structure exactly, floats beyond ``rel_tol``."""
     if isinstance(recorded, dict) and isinstance(now, dict):
         if now.keys() != recorded.keys():
             return [f"{path}: keys {sorted(now)} != {sorted(recorded)}"]
-        return [m for k in recorded for m in mismatches(now[k], recorded[k], f"{path}.{k}")]
+        return [m for k in recorded for m in mismatches(now[k], recorded[k], f"{path}.{k}", rel_tol)]
     if isinstance(recorded, list) and isinstance(now, list):
         if len(now) != len(recorded):
             return [f"{path}: length {len(now)} != {len(recorded)}"]
-        return [m for i, (a, b) in enumerate(zip(now, recorded)) for m in mismatches(a, b, f"{path}[{i}]")]
+        return [m for i, (a, b) in enumerate(zip(now, recorded)) for m in mismatches(a, b, f"{path}[{i}]", rel_tol)]
     if isinstance(recorded, float) and isinstance(now, float):
-        close = math.isclose(now, recorded, rel_tol=REL_TOL, abs_tol=0.0)
+        close = math.isclose(now, recorded, rel_tol=rel_tol, abs_tol=0.0)
         return [] if close else [f"{path}: {now!r} != {recorded!r}"]
     return [] if type(now) is type(recorded) and now == recorded else [f"{path}: {now!r} != {recorded!r}"]
+
+
+def curve_mismatches(now: dict[str, Any], recorded: dict[str, Any], name: str = "") -> list[str]:
+    """Where a curve differs from the recorded one, as the module docstring says: every float of the rows up
+    to :data:`COMPARED_UNTIL` to :data:`REL_TOL`, the :data:`EXACT` fields of every row to 1e-12, the other
+    floats (later losses, evaluation returns) for being finite, and the structure exactly."""
+    out = mismatches(len(now["train"]), len(recorded["train"]), f"{name}.train rows")
+    for i, (a, b) in enumerate(zip(now["train"], recorded["train"])):
+        path = f"{name}.train[{i}]"
+        if b["env_step"] <= COMPARED_UNTIL:
+            out += mismatches(a, b, path)
+        elif a.keys() != b.keys():
+            out.append(f"{path}: keys {sorted(a)} != {sorted(b)}")
+        else:
+            out += mismatches({k: a[k] for k in EXACT if k in b}, {k: b[k] for k in EXACT if k in b}, path, 1e-12)
+            out += [f"{path}.{k}: {v!r}" for k, v in a.items() if isinstance(v, float) and not math.isfinite(v)]
+    steps = lambda c: [(step, len(returns)) for step, returns in c["eval"]]  # noqa: E731
+    out += mismatches(steps(now), steps(recorded), f"{name}.eval steps")
+    out += [f"{name}.eval: {r!r}" for _, returns in now["eval"] for r in returns if not math.isfinite(r)]
+    return out
 
 
 def variants_table() -> dict[str, list[Any]]:

@@ -1,9 +1,9 @@
 """Training equals the curve recorded from an earlier commit, under the same runtime settings.
 
 It covers every (algorithm, env) that ``results/reference`` runs, so that the runs of one row, made in
-different sessions from different commits, are runs of the same training code. Numbers are compared to
-float rounding across CPUs (``smoke_curve.REL_TOL``, which ``smoke_curve`` explains); the control shows that
-a 0.1% change of the learning rate is caught. The fixture ``data/smoke_curves.json`` names the commit it
+different sessions from different commits, are runs of the same training code. The first updates are
+compared to float rounding across CPUs, the bookkeeping of every row exactly (``smoke_curve`` says what and
+why); the control shows that a 0.1% change of the learning rate is caught. The fixture ``data/smoke_curves.json`` names the commit it
 was recorded from; rerecord it only for a change meant to alter results
 (``python tests/agents/smoke_curve.py tests/agents/data/smoke_curves.json``), and then rerun the reference
 sweeps.
@@ -34,7 +34,7 @@ def test_smoke_curves_equal_the_recorded_ones() -> None:
     assert set(now) == set(fixture["curves"]) == set(smoke_curve.VARIANTS)
     for name, curve in fixture["curves"].items():
         assert len(curve["train"]) > 10 and any("consistency_loss" in r for r in curve["train"])
-        assert smoke_curve.mismatches(now[name], curve, name) == []
+        assert smoke_curve.curve_mismatches(now[name], curve, name) == []
 
 
 @pytest.mark.slow
@@ -43,16 +43,33 @@ def test_a_small_change_of_training_is_caught() -> None:
     from agents.tdmpc.config import TDMPCConfig
 
     now = smoke_curve.record_in_subprocess(HERE.parents[1], ["tdmpc"], {"lr": TDMPCConfig().lr * 1.001})
-    assert smoke_curve.mismatches(now["tdmpc"], recorded()["curves"]["tdmpc"], "tdmpc") != []
+    assert smoke_curve.curve_mismatches(now["tdmpc"], recorded()["curves"]["tdmpc"], "tdmpc") != []
 
 
 def test_mismatches_tolerates_rounding_only() -> None:
     base = {"train": [{"n": 3, "loss": 0.25}], "eval": [[600, [1e-23]]]}
     assert smoke_curve.mismatches(base, base) == []
-    assert smoke_curve.mismatches({"train": [{"n": 3, "loss": 0.25 * (1 + 1e-9)}], "eval": [[600, [1e-23]]]},
-                                  base) == []
     assert smoke_curve.mismatches({"train": [{"n": 3, "loss": 0.25 * (1 + 1e-5)}], "eval": [[600, [1e-23]]]},
-                                  base) == [".train[0].loss: 0.2500025 != 0.25"]
+                                  base) == []
+    assert smoke_curve.mismatches({"train": [{"n": 3, "loss": 0.25 * (1 + 1e-3)}], "eval": [[600, [1e-23]]]},
+                                  base) == [".train[0].loss: 0.25025 != 0.25"]
     assert smoke_curve.mismatches({"train": [{"n": 4, "loss": 0.25}], "eval": [[600, [1e-23]]]}, base) != []
     assert smoke_curve.mismatches({"train": [], "eval": [[600, [1e-23]]]}, base) != []
     assert smoke_curve.mismatches({"train": [{"n": 3}], "eval": [[600, [1e-23]]]}, base) != []
+
+
+def test_curve_mismatches_holds_the_first_rows_and_every_rows_bookkeeping() -> None:
+    def row(step: int, n: int, loss: float) -> dict:
+        return {"env_step": step, "n_updates": n, "horizon": 1, "consistency_loss": loss}
+
+    early, late = smoke_curve.COMPARED_UNTIL, smoke_curve.COMPARED_UNTIL + 100
+    base = {"train": [row(early, 20, 0.5), row(late, 45, 0.25)], "eval": [[late, [3.0]]]}
+    grown = {"train": [row(early, 20, 0.5 * (1 + 1e-6)), row(late, 45, 0.3)], "eval": [[late, [7.0]]]}
+    assert smoke_curve.curve_mismatches(grown, base) == []  # later losses and returns may have drifted
+    moved = {"train": [row(early, 20, 0.5 * (1 + 1e-3)), row(late, 45, 0.25)], "eval": [[late, [3.0]]]}
+    assert smoke_curve.curve_mismatches(moved, base) == [".train[0].consistency_loss: 0.5005 != 0.5"]
+    fewer = {"train": [row(early, 20, 0.5), row(late, 44, 0.25)], "eval": [[late, [3.0]]]}
+    assert smoke_curve.curve_mismatches(fewer, base) == [".train[1].n_updates: 44 != 45"]
+    broken = {"train": [row(early, 20, 0.5), row(late, 45, float("nan"))], "eval": [[late, [float("inf")]]]}
+    assert len(smoke_curve.curve_mismatches(broken, base)) == 2
+    assert smoke_curve.curve_mismatches({"train": base["train"][:1], "eval": []}, base) != []
