@@ -54,12 +54,11 @@ def recorded_values(agent: Any) -> Iterator[list[torch.Tensor]]:
 
 def _elites_and_pick(v: torch.Tensor, n_elites: int, temperature: float, u: float) -> tuple[list[int], int]:
     """The planner's elites of values ``v`` (in ``topk`` order) and the candidate its final draw picks with
-    uniform ``u`` (``agents.tdmpc.planner.plan``'s rule: the cdf of the MPPI scores in that order)."""
+    uniform ``u`` (the rule of :func:`agents.tdmpc.planner.plan`)."""
+    from agents.tdmpc.planner import mppi_score, pick_elite
+
     elites = torch.topk(v, n_elites).indices
-    score = torch.exp(temperature * (v[elites] - v[elites].max()))
-    cdf = torch.cumsum(score / score.sum(), 0)
-    i = int(torch.searchsorted(cdf, u * cdf[-1], right=True).clamp(max=n_elites - 1))
-    return elites.tolist(), int(elites[i])
+    return elites.tolist(), int(elites[pick_elite(mppi_score(v[elites].unsqueeze(1), temperature).squeeze(1), u)])
 
 
 def parting(base: list[torch.Tensor], moved: list[torch.Tensor], n_elites: int, temperature: float,
@@ -109,8 +108,7 @@ def diagnose(agent: Any, env: Any, seed: int, *, episodes: int = 5, probe_states
     mats = sym.group_matrices((getattr(agent.config, field) if field else "") or default_group(sym))
     probe_seed = eval_seed(seed, step)
     policy = agent.probe_policy(probe_seed)
-    gen = torch.Generator().manual_seed(int(np.random.SeedSequence([probe_seed, 2]).generate_state(1)[0]))
-    u = float(agent._draw_noise(gen).elite_u)  # the draw probe_policy makes from the same seed
+    u = float(agent._probe_noise(probe_seed).elite_u)  # the draw probe_policy makes from the same seed
     c = agent.config
     rows = []
     for j, obs in enumerate(states):

@@ -227,14 +227,18 @@ class TDMPC:
         ``seed``, every action-shaped entry mapped by ``rho_act`` (A, A). It draws nothing from the agent's
         generators and changes none of its state: probing changes neither training nor evaluation.
         """
-        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([int(seed), 2]).generate_state(1)[0]))
-        noise = self._draw_noise(gen)
+        noise = self._probe_noise(seed)
 
         def policy(obs: np.ndarray, rho_act: np.ndarray) -> np.ndarray:
             rho = torch.tensor(np.asarray(rho_act, dtype=np.float32))
             return self._plan(obs, True, None, noise.map_actions(rho))[0].numpy()
 
         return policy
+
+    def _probe_noise(self, seed: int) -> PlanNoise:
+        """The one draw of planning noise that :meth:`probe_policy` makes from ``seed`` (own generator)."""
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([int(seed), 2]).generate_state(1)[0]))
+        return self._draw_noise(gen)
 
     # ----------------------------------------------------------------- the TD-MPC update
     @torch.no_grad()

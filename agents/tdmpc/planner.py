@@ -84,6 +84,19 @@ class PlanResult:
 
 
 @torch.no_grad()
+def mppi_score(elite_value: Tensor, temperature: float) -> Tensor:
+    """The MPPI weights of the elites' values (E, 1): exp(temperature * (value - max)), summing to 1."""
+    score = torch.exp(temperature * (elite_value - elite_value.max(0).values))
+    return score / score.sum(0)
+
+
+def pick_elite(score: Tensor, u: float | Tensor) -> int:
+    """The elite (index into ``score``, (E,), in the elites' order) that the uniform draw ``u`` picks with
+    probability equal to its score."""
+    cdf = torch.cumsum(score, 0)
+    return int(torch.searchsorted(cdf, u * cdf[-1], right=True).clamp(max=score.shape[0] - 1))
+
+
 def estimate_value(model: TOLD, z: Tensor, actions: Tensor, discount: float, min_std: float,
                    pi_noise: Tensor, noise_clip: float) -> Tensor:
     """G = sum_t gamma^t R(z_t, a_t) + gamma^H min(Q1, Q2)(z_H, pi(z_H)) for each candidate: (M, 1).
@@ -168,17 +181,14 @@ def plan(
         elite_value, elite_actions = value[elite_idxs], a[:, elite_idxs]  # (E, 1), (H, E, A)
 
         # MPPI weights of the elites, then moment matching with momentum on the mean.
-        score = torch.exp(temperature * (elite_value - elite_value.max(0).values))
-        score = score / score.sum(0)
+        score = mppi_score(elite_value, temperature)
         new_mean = (score.unsqueeze(0) * elite_actions).sum(1) / (score.sum(0) + 1e-9)
         var = (score.unsqueeze(0) * (elite_actions - new_mean.unsqueeze(1)) ** 2).sum(1) / (score.sum(0) + 1e-9)
         new_std = geometry.reduce_std(var).clamp(std_floor, max_std)
         mean, std = momentum * mean + (1.0 - momentum) * new_mean, new_std
 
     # Execute the first action of one elite, chosen with probability equal to its score.
-    cdf = torch.cumsum(score.squeeze(1), 0)
-    idx = int(torch.searchsorted(cdf, noise.elite_u * cdf[-1], right=True).clamp(max=num_elites - 1))
-    action = elite_actions[0, idx]
+    action = elite_actions[0, pick_elite(score.squeeze(1), noise.elite_u)]
     if not eval_mode:
         action = action + std[0] * noise.explore
     return PlanResult(action=geometry.clamp(action), mean=mean, std=std)
