@@ -83,7 +83,6 @@ class PlanResult:
     std: Tensor
 
 
-@torch.no_grad()
 def mppi_score(elite_value: Tensor, temperature: float) -> Tensor:
     """The MPPI weights of the elites' values (E, 1): exp(temperature * (value - max)), summing to 1."""
     score = torch.exp(temperature * (elite_value - elite_value.max(0).values))
@@ -97,6 +96,7 @@ def pick_elite(score: Tensor, u: float | Tensor) -> int:
     return int(torch.searchsorted(cdf, u * cdf[-1], right=True).clamp(max=score.shape[0] - 1))
 
 
+@torch.no_grad()
 def estimate_value(model: TOLD, z: Tensor, actions: Tensor, discount: float, min_std: float,
                    pi_noise: Tensor, noise_clip: float) -> Tensor:
     """G = sum_t gamma^t R(z_t, a_t) + gamma^H min(Q1, Q2)(z_H, pi(z_H)) for each candidate: (M, 1).
