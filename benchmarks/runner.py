@@ -23,7 +23,7 @@ import time
 import traceback
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -60,9 +60,10 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
-def git_info(root: Path | None = None) -> dict[str, Any]:
+def git_info(root: Path | None = None, ignore: Sequence[Path] = ()) -> dict[str, Any]:
     """Commit of the source tree the package runs from (or of ``root``), whether it has uncommitted changes,
-    and which files."""
+    and which files. Tracked files under ``ignore`` (a results store that runs are writing) are data, not
+    changes of the code that ran, and do not count."""
     root = root or Path(__file__).resolve().parent.parent
     def git(*args: str) -> str | None:
         try:
@@ -72,9 +73,15 @@ def git_info(root: Path | None = None) -> dict[str, Any]:
         return r.stdout.strip() if r.returncode == 0 else None
     commit = git("rev-parse", "HEAD")
     status = git("status", "--porcelain", "--untracked-files=no")
-    out: dict[str, Any] = {"commit": commit, "dirty": None if status is None else bool(status)}
-    if status:
-        out["modified"] = sorted(line.split(maxsplit=1)[1] for line in status.splitlines())  # "XY path"
+    top = git("rev-parse", "--show-toplevel")
+    modified = [line.split(maxsplit=1)[1] for line in (status or "").splitlines()]  # "XY path", from the top
+    if top and modified:
+        def inside(path: str, d: Path) -> bool:
+            return (Path(top) / path).resolve().is_relative_to(Path(d).resolve())
+        modified = [m for m in modified if not any(inside(m, d) for d in ignore)]
+    out: dict[str, Any] = {"commit": commit, "dirty": None if status is None else bool(modified)}
+    if modified:
+        out["modified"] = sorted(modified)
     return out
 
 
@@ -285,7 +292,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         step = int(agent.env_steps)
         meta["history"][-1]["resumed_from"] = step if resumed else None
         meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
-                    env_spec=_env_spec(env), versions=package_versions(), git=git_info(), host=host_info(),
+                    env_spec=_env_spec(env), versions=package_versions(), git=git_info(ignore=[files.dir.parent]), host=host_info(),
                     env_steps=step, max_return=max_return(env))
         files.write_meta(meta)
         # Rows logged after the checkpoint belong to a chunk that died before saving: it is redone.

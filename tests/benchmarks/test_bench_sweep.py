@@ -84,6 +84,17 @@ def test_git_info_names_the_uncommitted_files(tmp_path: Path) -> None:
     (tmp_path / "a.py").write_text("x = 2\n")
     (tmp_path / "new.py").write_text("")  # untracked: not a change of the tree that ran
     assert git_info(tmp_path) == {"commit": clean["commit"], "dirty": True, "modified": ["a.py"]}
+    # A tracked file of the results store that a run is writing is data, not a change of the code.
+    (tmp_path / "store").mkdir()
+    (tmp_path / "store" / "run.json").write_text("{}")
+    git("add", "store/run.json")
+    git("commit", "-qm", "store")
+    (tmp_path / "store" / "run.json").write_text('{"status": "running"}')
+    info = git_info(tmp_path, ignore=[tmp_path / "store"])
+    assert info["dirty"] is True and info["modified"] == ["a.py"]
+    assert git_info(tmp_path)["modified"] == ["a.py", "store/run.json"]  # control: not ignored
+    git("checkout", "a.py")
+    assert git_info(tmp_path, ignore=[tmp_path / "store"])["dirty"] is False
 
 
 def test_host_info_records_the_cpu_model() -> None:
