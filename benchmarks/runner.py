@@ -292,8 +292,9 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         step = int(agent.env_steps)
         meta["history"][-1]["resumed_from"] = step if resumed else None
         meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
-                    env_spec=_env_spec(env), versions=package_versions(), git=git_info(ignore=[files.dir.parent]), host=host_info(),
-                    env_steps=step, max_return=max_return(env))
+                    env_spec=_env_spec(env), versions=package_versions(),
+                    git=git_info(ignore=[files.dir.parent]), host=host_info(), env_steps=step,
+                    max_return=max_return(env))
         files.write_meta(meta)
         # Rows logged after the checkpoint belong to a chunk that died before saving: it is redone.
         files.put_train([], after_step=step)
