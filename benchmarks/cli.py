@@ -16,9 +16,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import signal
 import sys
+import threading
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from benchmarks.spec import DEFAULT_EVAL_EPISODES, DEFAULT_STEPS, SpecError
 
@@ -199,6 +201,23 @@ def _check_existing(specs: list, out: Path) -> dict[str, str]:
     return damaged
 
 
+@contextlib.contextmanager
+def _sigterm_ends_the_sweep() -> Iterator[None]:
+    """While a sweep runs, SIGTERM (``kill PID``) exits through the launchers' cleanup, which stops the
+    worker processes; the default action would end this process alone and leave them training."""
+    def _exit(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def cmd_run(a: argparse.Namespace) -> int:
     """Validate the whole sweep, then run it."""
     from benchmarks import spec
@@ -218,7 +237,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         return _fail(str(e))
     show = sys.stderr.isatty() if a.progress == "auto" else a.progress == "always"
     # With bars on screen, log lines are written above them instead of through them.
-    with logging_redirect_tqdm() if show else contextlib.nullcontext():
+    with logging_redirect_tqdm() if show else contextlib.nullcontext(), _sigterm_ends_the_sweep():
         results = [{"run_id": rid, "status": "damaged", "error": why, "env_steps": None}
                    for rid, why in damaged.items()]
         results += run_sweep([sp for sp in specs if sp.run_id not in damaged], out, launcher=a.launcher, workers=a.workers, address=a.address,

@@ -4,6 +4,7 @@ launcher against a real local head."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -209,6 +210,57 @@ def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
 def _eval_probes(run_dir: Path) -> list[tuple[int, float, float]]:
     ev = pd.read_csv(run_dir / "eval.csv")
     return list(zip(ev["env_step"].tolist(), ev["equivariance_mean"].tolist(), ev["equivariance_max"].tolist()))
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie, exited but not yet reaped, counts as gone)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def _sigterm_sweep(out: Path, cli: list[str]) -> tuple[int, bool]:
+    """Start a one-run sweep with ``cli`` and SIGTERM only its own pid once the worker has written run.json;
+    return the sweep's exit code and whether its worker still runs 15 s later."""
+    args = ["run", "--algos", "tdmpc", "--envs", ENV3D, "--seed-list", "0", *TINY, "--steps", "20000",
+            "--out", str(out)]  # long enough to be mid-run when signalled
+    proc = subprocess.Popen([sys.executable, *cli, *args], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        meta = None
+        while meta is None and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+            metas = list(out.glob("*/run.json"))
+            meta = json.loads(metas[0].read_text()) if metas else None  # written atomically
+        assert meta is not None and proc.poll() is None, "the worker did not start"
+        os.kill(proc.pid, signal.SIGTERM)  # the sweep's process alone, as `kill PID` does
+        code = proc.wait(timeout=60)
+        deadline = time.monotonic() + 15
+        while _alive(meta["pid"]) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return code, _alive(meta["pid"])
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the group this test started (the worker too), nothing else
+        proc.wait()
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_sweep_stops_its_workers(tmp_path: Path) -> None:
+    """`kill PID` on gmdp-bench run stops its worker too and leaves the run resumable; the control runs the
+    same sweep without the CLI's SIGTERM handler, whose worker outlives it."""
+    code, worker_alive = _sigterm_sweep(tmp_path / "cli", ["-m", "benchmarks.cli"])
+    assert code == 128 + signal.SIGTERM
+    assert not worker_alive, "the worker outlived the sweep"
+    assert " partial " in bench("status", str(tmp_path / "cli")).stdout
+
+    no_handler = ["-c", "import contextlib, sys, benchmarks.cli as c; "
+                        "c._sigterm_ends_the_sweep = contextlib.nullcontext; sys.exit(c.main(sys.argv[1:]))"]
+    _, orphan_alive = _sigterm_sweep(tmp_path / "control", no_handler)
+    assert orphan_alive, "the control's worker stopped: this test cannot tell the fix from its absence"
 
 
 @pytest.mark.slow
