@@ -21,7 +21,7 @@ import torch
 
 import benchmarks
 from benchmarks import spec
-from benchmarks.store import RunFiles, RunLock
+from benchmarks.store import RunFiles, RunLock, is_locked
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -212,36 +212,26 @@ def _eval_probes(run_dir: Path) -> list[tuple[int, float, float]]:
     return list(zip(ev["env_step"].tolist(), ev["equivariance_mean"].tolist(), ev["equivariance_max"].tolist()))
 
 
-def _alive(pid: int) -> bool:
-    """True while ``pid`` runs (a zombie, exited but not yet reaped, counts as gone)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state != "Z"
-
-
 def _sigterm_sweep(out: Path, cli: list[str]) -> tuple[int, bool]:
     """Start a one-run sweep with ``cli`` and SIGTERM only its own pid once the worker has written run.json;
-    return the sweep's exit code and whether its worker still runs 15 s later."""
+    return the sweep's exit code and whether its worker still runs (holds the run's lock) 15 s later."""
     args = ["run", "--algos", "tdmpc", "--envs", ENV3D, "--seed-list", "0", *TINY, "--steps", "20000",
             "--out", str(out)]  # long enough to be mid-run when signalled
     proc = subprocess.Popen([sys.executable, *cli, *args], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 240
-        meta = None
-        while meta is None and proc.poll() is None and time.monotonic() < deadline:
+        metas: list[Path] = []
+        while not metas and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
-            metas = list(out.glob("*/run.json"))
-            meta = json.loads(metas[0].read_text()) if metas else None  # written atomically
-        assert meta is not None and proc.poll() is None, "the worker did not start"
+            metas = list(out.glob("*/run.json"))  # written by the worker, under the run's lock
+        assert metas and proc.poll() is None, "the worker did not start"
         os.kill(proc.pid, signal.SIGTERM)  # the sweep's process alone, as `kill PID` does
         code = proc.wait(timeout=60)
         deadline = time.monotonic() + 15
-        while _alive(meta["pid"]) and time.monotonic() < deadline:
+        while is_locked(metas[0].parent) and time.monotonic() < deadline:
             time.sleep(0.1)
-        return code, _alive(meta["pid"])
+        return code, is_locked(metas[0].parent)
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)  # the group this test started (the worker too), nothing else
