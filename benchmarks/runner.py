@@ -73,12 +73,11 @@ def git_info(root: Path | None = None, ignore: Sequence[Path] = ()) -> dict[str,
         return r.stdout.strip() if r.returncode == 0 else None
     commit = git("rev-parse", "HEAD")
     status = git("status", "--porcelain", "--untracked-files=no")
-    top = git("rev-parse", "--show-toplevel")
     modified = [line.split(maxsplit=1)[1] for line in (status or "").splitlines()]  # "XY path", from the top
-    if top and modified:
-        def inside(path: str, d: Path) -> bool:
-            return (Path(top) / path).resolve().is_relative_to(Path(d).resolve())
-        modified = [m for m in modified if not any(inside(m, d) for d in ignore)]
+    top = git("rev-parse", "--show-toplevel") if modified and ignore else None
+    if top:
+        dirs = [Path(d).resolve() for d in ignore]
+        modified = [m for m in modified if not any((Path(top) / m).resolve().is_relative_to(d) for d in dirs)]
     out: dict[str, Any] = {"commit": commit, "dirty": None if status is None else bool(modified)}
     if modified:
         out["modified"] = sorted(modified)
