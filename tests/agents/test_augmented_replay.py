@@ -5,6 +5,7 @@ TD3 training on a GMDP task, and its input checks."""
 from __future__ import annotations
 
 import importlib.util
+import tempfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import Logger
 
 import gmdp_envs  # noqa: F401  (registers the envs)
 from agents.augmented_replay import AugmentedReplayBuffer
@@ -98,6 +100,7 @@ def test_works_with_sb3_off_policy_algorithms_on_a_gmdp_task(algo: type) -> None
                  seed=0, device="cpu", replay_buffer_class=AugmentedReplayBuffer,
                  replay_buffer_kwargs={"symmetry": env.unwrapped.symmetry, "group": "O"})
     assert isinstance(model.replay_buffer, AugmentedReplayBuffer) and model.replay_buffer.group == "O"
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default one leaves a tempdir/SB3-<time> folder
     model.learn(200)
     losses = {k: v for k, v in model.logger.name_to_value.items() if k.endswith("_loss")}
     assert {"train/actor_loss", "train/critic_loss"} <= set(losses)
@@ -131,7 +134,9 @@ def test_inexact_group_warns_at_the_user_line_past_sb3() -> None:
     assert [w.filename for w in rec] == [__file__]
 
 
-def test_example_script_runs(capsys: pytest.CaptureFixture[str]) -> None:
+def test_example_script_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                             monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the example's SB3 loggers make SB3-<time> folders there
     path = Path(__file__).resolve().parents[2] / "examples" / "sb3_augmented_replay.py"
     spec = importlib.util.spec_from_file_location("sb3_augmented_replay", path)
     module = importlib.util.module_from_spec(spec)

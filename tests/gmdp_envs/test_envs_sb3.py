@@ -12,6 +12,7 @@ import pytest
 import gmdp_envs  # noqa: F401  (registers the ids)
 
 sb3 = pytest.importorskip("stable_baselines3")
+from stable_baselines3.common.logger import Logger  # noqa: E402  (after the importorskip)
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "sb3_sac_symmetry.py"
 
@@ -40,6 +41,7 @@ def test_sac_smoke_on_point_mass_3d() -> None:
         seed=0,
         verbose=0,
     )
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default one leaves a tempdir/SB3-<time> folder
     before = [p.detach().clone() for p in model.actor.parameters()]
     model.learn(total_timesteps=300)
     assert model.num_timesteps == 300
