@@ -54,7 +54,7 @@ test-fast: setup
 NP2_VENV  ?= .venv-numpy2
 NP2_PY    := $(NP2_VENV)/bin/python
 NP2_TESTS := $(addprefix tests/agents/,test_irreps.py test_fourier.py test_eq_networks.py test_eq_agent.py \
-	test_interface.py test_sac.py) tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_with_the_fourier_backend
+	test_interface.py test_sac.py) tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_default_backend_needs_no_escnn
 
 $(NP2_VENV)/.installed: pyproject.toml
 	@test -x $(NP2_PY) || $(PY) -m venv $(NP2_VENV)

@@ -66,10 +66,10 @@ class EqTDMPCConfig(TDMPCConfig):
         group: finite group name accepted by ``env.unwrapped.symmetry.group`` (2D: ``D4``, ``D8``, ``C8``...;
             3D: ``O``, ``I``, ``Oh``, ``Ih``), or ``"auto"`` (2D: D8 if exact else the largest exact D_N;
             3D: I). Resolved at construction and recorded in the agent's config.
-        backend: equivariant MLP backend, ``"escnn"`` (dense; needs the ``gmdp[escnn]`` extra), ``"fourier"``
-            (irrep basis computed with numpy: the same function class, several times faster) or ``"auto"``
-            (fourier where G has only real-type irreps, as D_N, O, I, Oh, Ih do, without importing escnn; else
-            escnn). Resolved at construction and recorded in the agent's config.
+        backend: equivariant MLP backend, ``"auto"`` (the default: fourier where G has only real-type irreps,
+            as D_N, O, I, Oh, Ih do, without importing escnn; else escnn), ``"fourier"`` (irrep basis computed
+            with numpy: the same function class, several times faster) or ``"escnn"`` (dense; needs the
+            ``gmdp[escnn]`` extra; the reference). Resolved at construction and recorded in the agent's config.
         eq_encoder, eq_dynamics, eq_reward, eq_q, eq_pi: make that component equivariant (False: plain MLP
             on the flat vectors, the paper's ablations).
         latent_fields: regular fields of the latent; 0: ``round(latent_dim / sqrt(|G|))``.
@@ -77,8 +77,9 @@ class EqTDMPCConfig(TDMPCConfig):
     """
 
     group: str = "auto"  # finite group of the env's symmetry the networks are equivariant to, or "auto"
-    # escnn stays the default until a learning comparison of the backends at a real preset exists.
-    backend: str = "escnn"  # equivariant MLP backend: "escnn", "fourier" or "auto"
+    # auto: the escnn and fourier backends learned alike in the reference cross-check (results/README.md),
+    # and fourier is faster and needs no escnn.
+    backend: str = "auto"  # equivariant MLP backend: "auto" (fourier where it applies), "fourier" or "escnn"
     eq_encoder: bool = True  # equivariant encoder (False: plain MLP, an ablation)
     eq_dynamics: bool = True  # equivariant latent dynamics
     eq_reward: bool = True  # invariant reward head

@@ -363,8 +363,13 @@ def test_ablation_plain_components():
 
 
 def test_auto_backend_is_fourier_where_supported_and_recorded():
+    """auto is the default; it records fourier for groups with real irreps and escnn for C4 (complex type)."""
     env = gym.make(ENV_2D)
+    assert agents.make_config("eq-tdmpc").backend == "auto"
+    assert _make(env, "D4").config.backend == "fourier"
     assert _make(env, "D4", backend="auto").config.backend == "fourier"
+    if importlib.util.find_spec("escnn") is not None:
+        assert _make(env, "C4").config.backend == "escnn"
 
 
 def test_fourier_and_auto_import_no_escnn():

@@ -190,11 +190,11 @@ def test_report(sweep: Path) -> None:
 
 
 @pytest.mark.slow
-def test_eq_tdmpc_with_the_fourier_backend(tmp_path: Path) -> None:
-    """``gmdp-bench run --algos eq-tdmpc:O --set backend=fourier``: the sweep that needs no escnn (numpy 2)."""
-    out = tmp_path / "fourier"
-    r = bench("run", "--algos", "eq-tdmpc:O", "--envs", ENV3D, "--seeds", "1", "--out", str(out), *TINY,
-              "--set", "backend=fourier")
+def test_eq_tdmpc_default_backend_needs_no_escnn(tmp_path: Path) -> None:
+    """``gmdp-bench run --algos eq-tdmpc:O`` with the default backend (auto) runs fourier: it needs no escnn
+    (CI runs it in the numpy-2 venv, where escnn is not installed)."""
+    out = tmp_path / "default"
+    r = bench("run", "--algos", "eq-tdmpc:O", "--envs", ENV3D, "--seeds", "1", "--out", str(out), *TINY)
     assert r.returncode == 0 and "1 done" in r.stdout, r.stdout + r.stderr[-3000:]
     runs = benchmarks.load_runs(out)
     config = json.loads((Path(runs["path"][0]) / "run.json").read_text())["config"]
