@@ -1,9 +1,9 @@
 """The result tables of ``results/README.md`` and of the top-level README are ``gmdp-bench report``'s.
 
 A table counts as a report table when its header line is one the report prints (the summary, the IQM at each
-evaluation, the per-run table). Every row of such a table must be a row of the report of
-``results/reference``, rendered here as ``gmdp-bench report`` renders it (default bootstrap) from the
-committed run files. Only finished runs are committed, so the store is rendered from its finished runs: a
+evaluation, the per-run table). Every row of such a table must be a row of the report of one of the stores
+(``results/reference``, and ``results/seed-steps`` for the ``seed_steps`` sweep), rendered here as
+``gmdp-bench report`` renders it (default bootstrap) from the committed run files. Only finished runs are committed, so the store is rendered from its finished runs: a
 sweep still running in a working copy does not change what is checked.
 """
 
@@ -20,7 +20,7 @@ from benchmarks.report import render
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
-STORE = RESULTS / "reference"
+STORES = (RESULTS / "reference", RESULTS / "seed-steps")
 # Each doc and how many report tables it must hold at least (so that dropping them fails the test too).
 DOCS = {RESULTS / "README.md": 3, ROOT / "README.md": 1}
 
@@ -52,8 +52,8 @@ def _finished_copy(store: Path, dest: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def report_tables(tmp_path_factory: pytest.TempPathFactory) -> list[list[str]]:
-    text = render(_finished_copy(STORE, tmp_path_factory.mktemp("store") / STORE.name))
-    return tables(text)
+    return [t for store in STORES
+            for t in tables(render(_finished_copy(store, tmp_path_factory.mktemp("store") / store.name)))]
 
 
 @pytest.mark.parametrize("doc", list(DOCS), ids=lambda p: str(p.relative_to(ROOT)))
@@ -64,7 +64,7 @@ def test_every_result_table_row_is_a_row_of_the_report(doc: Path, report_tables:
     for table in checked:
         rows = set().union(*(set(t[2:]) for t in report_tables if t[0] == table[0]))
         missing = [row for row in table[2:] if row not in rows]
-        assert not missing, f"{doc.name}: rows that `gmdp-bench report results/reference` does not print: {missing}"
+        assert not missing, f"{doc.name}: rows that no store's `gmdp-bench report` prints: {missing}"
 
 
 def test_a_changed_number_is_caught(report_tables: list[list[str]]) -> None:
