@@ -3,8 +3,9 @@
 A table counts as a report table when its header line is one the report prints (the summary, the IQM at each
 evaluation, the per-run table). Every row of such a table must be a row of the report of one of the stores
 (``results/reference``, and ``results/seed-steps`` for the ``seed_steps`` sweep), rendered here as
-``gmdp-bench report`` renders it (default bootstrap) from the committed run files. Only finished runs are committed, so the store is rendered from its finished runs: a
-sweep still running in a working copy does not change what is checked.
+``gmdp-bench report`` renders it (default bootstrap) from the committed run files. Only finished runs are
+committed, so each store is rendered from its finished runs: a sweep still running in a working copy does not
+change what is checked.
 """
 
 from __future__ import annotations
