@@ -171,8 +171,8 @@ def test_the_checks_can_fail() -> None:
 
 
 LINK = re.compile(r"\]\(([^)\s]+)\)")  # the target of a markdown link or image
-DOCS = [README, ROOT / "ARCHITECTURE.md", ROOT / "results" / "README.md", ROOT / "results" / "reference" / "README.md",
-        ROOT / "results" / "seed-steps" / "README.md"]
+# Every store's README is checked, so a new store needs no edit here.
+DOCS = [README, ROOT / "ARCHITECTURE.md", ROOT / "results" / "README.md", *sorted(ROOT.glob("results/*/README.md"))]
 
 
 def broken_links(doc: Path, text: str) -> list[str]:
