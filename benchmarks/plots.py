@@ -11,6 +11,7 @@ global NumPy RNG is seeded right before every bootstrap call (and its state put 
 from __future__ import annotations
 
 import os
+import re
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
@@ -187,14 +188,32 @@ def improvement_pairs(labels: Sequence[str], algo_of: Mapping[str, str],
     """(variant label, baseline label) pairs: every label that uses the symmetry (an ``eq-*`` algorithm, or
     the baseline with replay augmentation, ``<baseline>-aug``) against the plain baseline algorithm.
 
-    The baseline label is the one of ``baseline`` without overrides if present, else the first one.
+    A variant is paired with the baseline label that shares the most of its settings (``[k=v,...]`` and
+    ``@preset``) and has none it lacks, so ``eq-tdmpc-O[seed_steps=250]`` meets ``tdmpc[seed_steps=250]``;
+    where none fits, the baseline label without overrides if present, else the first one.
     """
     base = sorted(lb for lb in labels if algo_of.get(lb) == baseline)
     if not base:
         return []
-    ref = baseline if baseline in base else base[0]
+    default = baseline if baseline in base else base[0]
     uses_symmetry = ("eq-", f"{baseline}-aug")
-    return [(lb, ref) for lb in sorted(labels) if str(algo_of.get(lb, "")).startswith(uses_symmetry)]
+    pairs = []
+    for lb in sorted(labels):
+        if not str(algo_of.get(lb, "")).startswith(uses_symmetry):
+            continue
+        own = _label_settings(lb)
+        fits = [b for b in base if _label_settings(b) <= own]
+        pairs.append((lb, max(fits, key=lambda b: len(_label_settings(b))) if fits else default))
+    return pairs
+
+
+def _label_settings(label: str) -> set[str]:
+    """The ``k=v`` items and ``@preset`` of a label made by ``benchmarks.store`` (``tdmpc[a=1]@cpu``)."""
+    match = re.fullmatch(r"[^\[@]*(?:\[(.*)\])?(@.+)?", label)
+    if match is None:
+        return set()
+    items, preset = match.groups()
+    return set(items.split(",") if items else ()) | ({preset} if preset else set())
 
 
 def improvement_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0,

@@ -82,6 +82,20 @@ def test_improvement_pairs_every_symmetric_variant_with_the_plain_baseline() -> 
     assert plots.improvement_pairs(["eq-tdmpc-O", "sac"], algo_of) == []  # no baseline, no pair
 
 
+def test_improvement_pairs_match_the_baseline_run_with_the_same_settings() -> None:
+    labels = ["eq-tdmpc-O[seed_steps=250]", "eq-tdmpc-O[seed_steps=5000]", "tdmpc[seed_steps=250]",
+              "tdmpc[seed_steps=5000]", "eq-tdmpc-O[backend=fourier,seed_steps=5000]", "tdmpc@cpu",
+              "eq-tdmpc-O[seed_steps=1000]"]
+    algo_of = {lb: lb.split("[")[0].split("@")[0].replace("-O", "") for lb in labels}
+    assert dict(plots.improvement_pairs(labels, algo_of)) == {
+        "eq-tdmpc-O[seed_steps=250]": "tdmpc[seed_steps=250]",
+        "eq-tdmpc-O[seed_steps=5000]": "tdmpc[seed_steps=5000]",
+        # a baseline with a setting the variant lacks (tdmpc@cpu) never fits
+        "eq-tdmpc-O[backend=fourier,seed_steps=5000]": "tdmpc[seed_steps=5000]",
+        "eq-tdmpc-O[seed_steps=1000]": "tdmpc@cpu",  # none fits: the first baseline label
+    }
+
+
 def test_bootstraps_leave_the_callers_global_rng_as_it_was() -> None:
     np.random.seed(123)
     expected = np.random.random(3)
