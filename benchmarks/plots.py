@@ -11,7 +11,6 @@ global NumPy RNG is seeded right before every bootstrap call (and its state put 
 from __future__ import annotations
 
 import os
-import re
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
@@ -197,23 +196,16 @@ def improvement_pairs(labels: Sequence[str], algo_of: Mapping[str, str],
         return []
     default = baseline if baseline in base else base[0]
     uses_symmetry = ("eq-", f"{baseline}-aug")
+    from benchmarks.store import label_settings
+
+    base_settings = {b: label_settings(b) for b in base}
     pairs = []
     for lb in sorted(labels):
         if not str(algo_of.get(lb, "")).startswith(uses_symmetry):
             continue
-        own = _label_settings(lb)
-        fits = [b for b in base if _label_settings(b) <= own]
-        pairs.append((lb, max(fits, key=lambda b: len(_label_settings(b))) if fits else default))
+        fits = [b for b in base if base_settings[b] <= label_settings(lb)]
+        pairs.append((lb, max(fits, key=lambda b: len(base_settings[b])) if fits else default))
     return pairs
-
-
-def _label_settings(label: str) -> set[str]:
-    """The ``k=v`` items and ``@preset`` of a label made by ``benchmarks.store`` (``tdmpc[a=1]@cpu``)."""
-    match = re.fullmatch(r"[^\[@]*(?:\[(.*)\])?(@.+)?", label)
-    if match is None:
-        return set()
-    items, preset = match.groups()
-    return set(items.split(",") if items else ()) | ({preset} if preset else set())
 
 
 def improvement_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0,

@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
@@ -379,6 +380,15 @@ def _assign_labels(rows: list[dict[str, Any]], overrides: list[Mapping[str, Any]
             if len(presets) > 1:
                 label += f"@{rows[i]['preset']}"
             rows[i]["label"] = label
+
+
+def label_settings(label: str) -> set[str]:
+    """The ``k=v`` items and ``@preset`` that :func:`_assign_labels` put in a label (``tdmpc[a=1]@cpu``)."""
+    match = re.fullmatch(r"[^\[@]*(?:\[(.*)\])?(@.+)?", label)
+    if match is None:
+        return set()
+    items, preset = match.groups()
+    return set(items.split(",") if items else ()) | ({preset} if preset else set())
 
 
 def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:

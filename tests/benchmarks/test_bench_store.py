@@ -191,6 +191,9 @@ def test_labels_show_only_overrides_that_tell_variants_apart(tmp_path: Path) -> 
         f.write_meta(m)
     labels = store.load_runs(tmp_path).set_index("run_id")["label"].to_dict()
     assert labels == {"a": "eq-tdmpc-O[eq_pi=True]", "b": "eq-tdmpc-O[eq_pi=False]", "c": "tdmpc", "d": "tdmpc"}
+    # the settings read back from a label are the ones it was made with
+    assert store.label_settings(labels["b"]) == {"eq_pi=False"} and store.label_settings(labels["c"]) == set()
+    assert store.label_settings("tdmpc[a=1,b=x]@cpu") == {"a=1", "b=x", "@cpu"}
 
 
 def test_probe_columns_round_trip_and_old_runs_still_load(tmp_path: Path) -> None:
