@@ -5,7 +5,8 @@ Order per chunk (``eval_every`` env steps): ``learn`` -> append train rows -> sa
 A process killed anywhere resumes from the last checkpoint; since agents resume bit-exactly and evaluation
 and probe use their own RNG derived from (seed, env_step), the resumed run records the same eval curve as
 an uninterrupted one. The checkpoint before the last one is kept: a damaged last checkpoint is set aside
-and the run resumes from that one (and so still records the same curve).
+and the run resumes from that one (and so still records the same curve). A run with records but no
+checkpoint at all trains again from zero; the evaluations of the lost attempt are dropped, not mixed in.
 """
 
 from __future__ import annotations
@@ -284,6 +285,10 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
             logger.warning("%s: %s", spec.run_id, note)
             meta["history"][-1]["checkpoint"] = note
         resumed = agent is not None
+        if not resumed and int(meta.get("env_steps", 0) or 0) > 0:  # e.g. the run's folder copied without them
+            note = f"no checkpoint of its {meta['env_steps']} env steps: trained again from zero"
+            logger.warning("%s: %s", spec.run_id, note)
+            meta["history"][-1]["checkpoint"] = note
         if not resumed:
             env.reset(seed=spec.seed)  # seeds the env RNG; the agent's own learn loop takes over from here
             agent = agents.make(spec.algo, env, preset=spec.preset, seed=spec.seed, **spec.agent_overrides())
@@ -295,8 +300,9 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                     git=git_info(ignore=[files.dir.parent]), host=host_info(), env_steps=step,
                     max_return=max_return(env))
         files.write_meta(meta)
-        # Rows logged after the checkpoint belong to a chunk that died before saving: it is redone.
+        # Rows logged after the checkpoint belong to a chunk (or an attempt) that died before saving: redone.
         files.put_train([], after_step=step)
+        files.drop_eval_after(step)
         if step > 0 and step not in files.eval_steps():
             # Killed between checkpoint and eval rows: the eval of that checkpoint is still owed.
             _evaluate(agent, eval_env, spec, files, step, meta, timings, progress)

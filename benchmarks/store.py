@@ -264,6 +264,13 @@ class RunFiles:
         df = pd.concat([old, new], ignore_index=True) if len(old) else new
         atomic_write_csv(self.eval_path, df.sort_values(["env_step", "episode"], kind="stable"))
 
+    def drop_eval_after(self, env_step: int) -> None:
+        """Drop the evaluations recorded after ``env_step``: on a resume from ``env_step`` they belong to an
+        attempt whose checkpoint is gone (lost with its machine, or damaged), and are redone."""
+        old = self.read_eval()
+        if len(old) and (old["env_step"] > env_step).any():
+            atomic_write_csv(self.eval_path, old[old["env_step"] <= env_step])
+
     def eval_steps(self) -> list[int]:
         """Env steps at which evaluations are recorded."""
         df = self.read_eval()

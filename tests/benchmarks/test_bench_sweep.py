@@ -346,6 +346,30 @@ def test_damaged_folders_and_checkpoints_do_not_stop_the_sweep(sweep: Path, tmp_
     assert sorted(states) == ["damaged", "done", "done", "failed"]
 
 
+@pytest.mark.slow
+def test_a_run_without_its_checkpoints_trains_again_from_zero(sweep: Path, tmp_path: Path) -> None:
+    """A run interrupted at 600 steps whose folder kept its records but lost its checkpoints (a new machine,
+    a copy of the committed files): the same command trains it again from zero, says so, and drops the lost
+    attempt's evaluations. Those are marked (return -1) so that any kept row would show."""
+    src = next(p for p in sweep.iterdir() if p.name.startswith("tdmpc__") and "__s0__" in p.name)
+    run = tmp_path / "copied" / src.name
+    shutil.copytree(src, run, ignore=shutil.ignore_patterns("checkpoint*", ".lock", "progress.json"))
+    meta = json.loads((run / "run.json").read_text())
+    (run / "run.json").write_text(json.dumps({**meta, "status": "running"}))
+    ev = pd.read_csv(run / "eval.csv")
+    ev.assign(**{"return": -1.0}).to_csv(run / "eval.csv", index=False)
+
+    r = bench("run", "--algos", "tdmpc", "--envs", ENV3D, "--seed-list", "0", "--out", str(run.parent), *TINY,
+              "--steps", "300")
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stdout + r.stderr[-3000:]
+    assert _eval_returns(run) == _eval_returns(src)[:1]  # retrained to 300; the stale 600 rows are gone
+    assert pd.read_csv(run / "train.csv")["env_step"].max() <= 300
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["history"][-1]["resumed_from"] is None
+    assert meta["history"][-1]["checkpoint"] == "no checkpoint of its 600 env steps: trained again from zero"
+    assert "trained again from zero" in r.stderr
+
+
 @pytest.fixture(scope="module")
 def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The folder of an uninterrupted sac run of seed 0 (same arguments as the sweep: evals at 300, 600)."""
