@@ -57,6 +57,16 @@ def test_eval_rows_idempotent_by_step(tmp_path: Path) -> None:
     assert ev["return"].tolist() == [5.0, 6.0, 3.0, 4.0]
 
 
+def test_eval_rows_past_the_resume_step_are_dropped(tmp_path: Path) -> None:
+    f = RunFiles(tmp_path)
+    f.drop_eval_after(0)  # no eval.csv yet: nothing to drop, nothing written
+    assert not f.eval_path.exists()
+    for step in (100, 200, 300):
+        f.put_eval(step, [float(step)], wall_time=0.0)
+    f.drop_eval_after(100)  # resumed from the checkpoint at 100: the evaluations at 200 and 300 are redone
+    assert f.eval_steps() == [100] and f.read_eval()["return"].tolist() == [100.0]
+
+
 def test_rewriting_a_table_keeps_every_float_bit_exact(tmp_path: Path) -> None:
     # 912.7555772777217 is one ulp off when read back with pandas' default float parser.
     ret = 912.7555772777217
