@@ -281,12 +281,10 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         env = gym.make(spec.env)
         eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
         agent, note = _resume(files, env)
-        if note is not None:
-            logger.warning("%s: %s", spec.run_id, note)
-            meta["history"][-1]["checkpoint"] = note
         resumed = agent is not None
         if not resumed and int(meta.get("env_steps", 0) or 0) > 0:  # e.g. the run's folder copied without them
             note = f"no checkpoint of its {meta['env_steps']} env steps: trained again from zero"
+        if note is not None:
             logger.warning("%s: %s", spec.run_id, note)
             meta["history"][-1]["checkpoint"] = note
         if not resumed:
