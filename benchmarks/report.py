@@ -29,6 +29,15 @@ def _fmt_int(n: float | None) -> str:
     return "—" if n is None or not np.isfinite(n) else f"{int(n):,}"
 
 
+def _compute_line(done: pd.DataFrame, what: str) -> str:
+    """What the finished runs in ``done`` cost, per label and in all: the sum of their wall times (a run's
+    lost attempts included)."""
+    hours = done["wall_s"].astype(float).groupby(done["label"]).sum() / 3600
+    per_label = ", ".join(f"{lb} {h:.1f} h" for lb, h in hours.items())
+    return (f"Compute{what}: {hours.sum():.1f} h over {len(done)} finished runs ({per_label}; the sum of their "
+            "wall times).")
+
+
 def _fmt_rate(x: float | None) -> str:
     return "—" if x is None or not np.isfinite(x) else f"{x:.1f}"
 
@@ -175,7 +184,8 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
             last = "—" if not np.isfinite(r.last_score) else f"{_fmt_int(r.last_eval_step)}: {r.last_score:.3f}"
             lines.append(f"| {r.algorithm} | {r.seed} | {r.status} | {_fmt_int(r.env_steps)} / "
                          f"{_fmt_int(r.target_steps)} | {last} | {_fmt_duration(r.wall_s)} | {_fmt_rate(r.steps_per_s)} |")
-        lines.append("")
+        lines += ["", _compute_line(runs[(runs["env"] == env) & (runs["status"] == "done")], ""), ""]
+    lines += ["## Compute", "", _compute_line(runs[runs["status"] == "done"], " of the whole store"), ""]
     failed = runs[runs["status"] == "failed"]
     if len(failed):
         lines += ["## Failed runs", ""]

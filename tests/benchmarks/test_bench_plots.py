@@ -249,6 +249,10 @@ def test_report_table_from_store(tmp_path: Path) -> None:
         ["eq-tdmpc-O", "0", "done", "3,000 / 3,000", f"3,000: {per_seed[0]:.3f}", "1:02:05", "12.5"],
         ["eq-tdmpc-O", "1", "done", "3,000 / 3,000", f"3,000: {per_seed[1]:.3f}", "1:02:05", "12.5"],
         ["eq-tdmpc-O", "2", "partial", "0 / 3,000", "—", "0:00:05", "99.0"]]
+    # What the env and the store cost: the finished runs' wall times summed (2 x 3,725 s a label and env; the
+    # unfinished run's 5 s left out).
+    assert "Compute: 4.1 h over 4 finished runs (eq-tdmpc-O 2.1 h, tdmpc 2.1 h;" in section
+    assert "Compute of the whole store: 8.3 h over 8 finished runs (eq-tdmpc-O 4.1 h, tdmpc 4.1 h;" in text
 
 
 def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: Path) -> None:
