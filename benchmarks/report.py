@@ -32,6 +32,8 @@ def _fmt_int(n: float | None) -> str:
 def _compute_line(done: pd.DataFrame, what: str) -> str:
     """What the finished runs in ``done`` cost, per label and in all: the sum of their wall times (a run's
     lost attempts included)."""
+    if not len(done):
+        return f"Compute{what}: no finished run yet."
     hours = done["wall_s"].astype(float).groupby(done["label"]).sum() / 3600
     per_label = ", ".join(f"{lb} {h:.1f} h" for lb, h in hours.items())
     return (f"Compute{what}: {hours.sum():.1f} h over {len(done)} finished runs ({per_label}; the sum of their "

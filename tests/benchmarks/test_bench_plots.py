@@ -253,6 +253,11 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     # unfinished run's 5 s left out).
     assert "Compute: 4.1 h over 4 finished runs (eq-tdmpc-O 2.1 h, tdmpc 2.1 h;" in section
     assert "Compute of the whole store: 8.3 h over 8 finished runs (eq-tdmpc-O 4.1 h, tdmpc 4.1 h;" in text
+    # A store whose runs are all unfinished says so instead of summing nothing.
+    only = tmp_path / "only_running"
+    only.mkdir()
+    (tmp_path / "eq-tdmpc-O_running").rename(only / "eq-tdmpc-O_running")
+    assert "Compute of the whole store: no finished run yet." in report.render(only, reps=10, seed=0)
 
 
 def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: Path) -> None:
