@@ -29,6 +29,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from agents.interface import Agent
+from benchmarks import calibration
 from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.spec import RunSpec
 from benchmarks.store import DAMAGED, DamagedRun, RunFiles, RunLock, RunLocked
@@ -240,11 +241,14 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
     meta.update(steps=spec.steps, status="running", error=None, ended_at=None, pid=os.getpid(),
                 attempts=int(meta.get("attempts", 0)) + 1)
     meta.setdefault("started_at", _now())
-    meta.setdefault("history", []).append({"attempt": meta["attempts"], "started_at": _now(),
-                                           "resumed_from": None, "host": socket.gethostname()})
+    history = meta.setdefault("history", [])
+    if history and "outcome" not in history[-1]:  # killed outright (SIGKILL, power): it could record nothing
+        history[-1]["outcome"] = "killed (its work after its last checkpoint is not counted)"
+    history.append({"attempt": meta["attempts"], "started_at": _now(), "resumed_from": None,
+                    "host": socket.gethostname()})
     files.write_meta(meta)
     timings = meta.setdefault("timings", {})
-    for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s"):
+    for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s", "lost_s"):
         timings.setdefault(k, 0.0)
     t_attempt = time.perf_counter()
     last_total = 0.0
@@ -261,11 +265,27 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
             if on_progress is not None:
                 on_progress(dict(progress))
 
-    def tick_total() -> None:
+    def tick_total() -> float:
+        """Count the attempt's time since the last call into ``total_s`` (called where the work done so far
+        is on disk) and return the run's ``total_s``."""
         nonlocal last_total
         elapsed = time.perf_counter() - t_attempt
         timings["total_s"] += elapsed - last_total
         last_total = elapsed
+        history[-1]["wall_s"] = elapsed
+        return timings["total_s"]
+
+    def end_attempt(outcome: str, lost: bool) -> None:
+        """Close the attempt's record; ``lost``: its time since the last checkpointed work is lost work,
+        counted in ``lost_s`` (a resume redoes it), not in ``total_s``."""
+        elapsed = time.perf_counter() - t_attempt
+        if lost:
+            history[-1]["lost_s"] = elapsed - last_total
+            timings["lost_s"] += elapsed - last_total
+            history[-1]["wall_s"] = elapsed
+        else:
+            tick_total()
+        history[-1].update(outcome=outcome, ended_at=_now())
 
     try:
         t0 = time.perf_counter()
@@ -278,6 +298,12 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         from benchmarks.spec import _ensure_env_registered
 
         _ensure_env_registered(spec.env)
+        attempt = meta["history"][-1]
+        # Provenance of this attempt, kept beside the earlier attempts' (run.json's top-level copies are the
+        # latest attempt's); the calibration comes before anything of the run so that it measures the bare
+        # machine, and touches none of the run's RNG streams.
+        attempt.update(git=git_info(ignore=[files.dir.parent]), host=host_info(), versions=package_versions(),
+                       calibration=calibration.measure())
         env = gym.make(spec.env)
         eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
         agent, note = _resume(files, env)
@@ -294,8 +320,8 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         step = int(agent.env_steps)
         meta["history"][-1]["resumed_from"] = step if resumed else None
         meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
-                    env_spec=_env_spec(env), versions=package_versions(),
-                    git=git_info(ignore=[files.dir.parent]), host=host_info(), env_steps=step,
+                    env_spec=_env_spec(env), versions=attempt["versions"], git=attempt["git"],
+                    host=attempt["host"], calibration=attempt["calibration"], env_steps=step,
                     max_return=max_return(env))
         files.write_meta(meta)
         # Rows logged after the checkpoint belong to a chunk (or an attempt) that died before saving: redone.
@@ -303,7 +329,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         files.drop_eval_after(step)
         if step > 0 and step not in files.eval_steps():
             # Killed between checkpoint and eval rows: the eval of that checkpoint is still owed.
-            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress)
+            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress, tick_total)
         while step < spec.steps:
             target = min(spec.steps, (step // spec.eval_every + 1) * spec.eval_every)
             rows: list[dict[str, Any]] = []
@@ -344,19 +370,18 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
             meta["steps_per_s"] = step / timings["learn_s"] if timings["learn_s"] > 0 else None
             tick_total()
             files.write_meta(meta)
-            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress)
-            tick_total()
+            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress, tick_total)
             files.write_meta(meta)
             publish(force=True)
         meta.update(status="done", ended_at=_now())
-        tick_total()
+        end_attempt(DONE, lost=False)
         files.write_meta(meta)
         progress["status"] = "done"
         publish(force=True)
         return {"run_id": spec.run_id, "status": DONE, "error": None, "env_steps": step}
     except KeyboardInterrupt:
         meta.update(status="partial", ended_at=_now())
-        tick_total()
+        end_attempt(INTERRUPTED, lost=True)
         files.write_meta(meta)
         raise
     except Exception as e:  # a failing run is recorded and the sweep goes on
@@ -364,7 +389,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         meta.update(status="failed", ended_at=_now(),
                     error={"type": type(e).__name__, "message": f"{type(e).__name__}: {e}".splitlines()[0],
                            "traceback": tb[-8000:]})
-        tick_total()
+        end_attempt(FAILED, lost=True)
         files.write_meta(meta)
         progress["status"] = "failed"
         publish(force=True)
@@ -373,7 +398,9 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
 
 
 def _evaluate(agent: Agent, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, meta: dict[str, Any],
-              timings: dict[str, float], progress: dict[str, Any]) -> None:
+              timings: dict[str, float], progress: dict[str, Any], counted: Callable[[], float]) -> None:
+    """Evaluate and probe the agent at ``step`` and record it; ``counted()`` gives the run's compute time so
+    far (``total_s``), recorded with the evaluation as its ``elapsed_s``."""
     t0 = time.perf_counter()
     eval_env.clear()
     returns = [float(r) for r in agent.evaluate(eval_env, spec.eval_episodes, seed=eval_seed(spec.seed, step))]
@@ -387,7 +414,7 @@ def _evaluate(agent: Agent, eval_env: Any, spec: RunSpec, files: RunFiles, step:
     gap = probe(agent, spec.algo, eval_env, pick_states(eval_env.states, spec.probe_states),
                 seed=eval_seed(spec.seed, step))
     timings["probe_s"] += time.perf_counter() - t0
-    files.put_eval(step, returns, wall_time=time.time(), probe=gap)
+    files.put_eval(step, returns, wall_time=time.time(), elapsed_s=counted(), probe=gap)
     meta["last_eval"] = float(np.mean(returns))
     progress["last_eval"] = meta["last_eval"]
     progress["eval_step"] = step  # the sweep's progress logs one line per new eval step

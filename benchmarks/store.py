@@ -22,6 +22,7 @@ it as a run of status ``damaged`` and leave it out, so one damaged folder never 
 from __future__ import annotations
 
 import contextlib
+import datetime as _dt
 import errno
 import fcntl
 import hashlib
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
+import numpy as np
 import pandas as pd
 
 from agents.atomic import atomic_write
@@ -52,6 +54,9 @@ EVAL_COLUMNS = ("env_step", "episode", "return", "wall_time")
 #: eval.csv columns of the equivariance probe (benchmarks.probe), the same on every row of an evaluation:
 #: mean and max of |pi(rho_S(g) s) - rho_A(g) pi(s)| and the group they are over (empty without a probe).
 PROBE_COLUMNS = ("equivariance_mean", "equivariance_max", "equivariance_group")
+#: eval.csv column: the run's compute seconds when the evaluation was recorded (run.json's ``total_s`` then:
+#: its attempts' time, lost work left out). Runs recorded without it get it from :func:`elapsed_at_evals`.
+ELAPSED = "elapsed_s"
 #: The status the loaders give a run folder whose files cannot be read.
 DAMAGED = "damaged"
 
@@ -246,10 +251,11 @@ class RunFiles:
         return _read_table(self.eval_path, EVAL_COLUMNS, EVAL_COLUMNS[:3])
 
     def put_eval(self, env_step: int, returns: Sequence[float], wall_time: float,
-                 probe: Mapping[str, Any] | None = None) -> None:
+                 probe: Mapping[str, Any] | None = None, elapsed_s: float | None = None) -> None:
         """Record the eval episodes of ``env_step``, replacing any earlier rows of that step.
 
         ``probe``: the evaluation's :data:`PROBE_COLUMNS` values (repeated on each of its rows), or None.
+        ``elapsed_s``: the run's compute seconds at this evaluation (the :data:`ELAPSED` column), or None.
 
         Idempotent by env_step: a crash after the checkpoint but before (or during) this write reruns the
         evaluation on resume and lands in exactly the same rows, never a duplicate or a gap.
@@ -260,6 +266,7 @@ class RunFiles:
                             "episode": list(range(len(returns))),
                             "return": [float(r) for r in returns],
                             "wall_time": [float(wall_time)] * len(returns),
+                            **({ELAPSED: [float(elapsed_s)] * len(returns)} if elapsed_s is not None else {}),
                             **{c: [probe.get(c)] * len(returns) for c in PROBE_COLUMNS if probe}})
         df = pd.concat([old, new], ignore_index=True) if len(old) else new
         atomic_write_csv(self.eval_path, df.sort_values(["env_step", "episode"], kind="stable"))
@@ -398,6 +405,61 @@ def label_settings(label: str) -> set[str]:
     return set(items.split(",") if items else ()) | ({preset} if preset else set())
 
 
+def _parse_time(text: Any) -> float | None:
+    try:
+        return _dt.datetime.fromisoformat(str(text)).timestamp()
+    except ValueError:
+        return None
+
+
+def elapsed_at_evals(ev: pd.DataFrame, meta: Mapping[str, Any]) -> pd.Series:
+    """The run's compute seconds at each row's evaluation: the :data:`ELAPSED` column where the run recorded
+    it, else reconstructed from the evaluations' ``wall_time`` and the attempts in ``history``.
+
+    Within attempt k (started at T_k) an evaluation at wall time w is at ``offset_k + w - T_k``. An attempt
+    trained from zero has offset 0; one resumed from step r whose evaluation an earlier attempt recorded
+    starts from that evaluation's time; the last attempt of a finished run ends at ``total_s``. These links
+    are followed both ways until nothing changes; NaN where none reaches an attempt."""
+    if ELAPSED in ev and ev[ELAPSED].notna().all():
+        return ev[ELAPSED].astype("float64")
+    attempts = [(t, a.get("resumed_from")) for a in meta.get("history") or []
+                if (t := _parse_time(a.get("started_at"))) is not None]
+    walls = ev.groupby("env_step")["wall_time"].first().sort_index()
+    owner = {int(step): max((k for k, (t, _) in enumerate(attempts) if t <= w), default=None)
+             for step, w in walls.items()}
+    offset: dict[int, float] = {k: 0.0 for k, (_, r) in enumerate(attempts) if not r}
+    ended = _parse_time(meta.get("ended_at"))
+    total = (meta.get("timings") or {}).get("total_s")
+    if attempts and meta.get("status") == "done" and ended is not None and total is not None:
+        offset.setdefault(len(attempts) - 1, float(total) - (ended - attempts[-1][0]))
+    links = [(k, owner.get(int(r)), int(r)) for k, (_, r) in enumerate(attempts) if r]
+    changed = True
+    while changed:  # attempt k starts at the time of step r's evaluation, recorded in attempt j < k
+        changed = False
+        for k, j, r in links:
+            if j is None or j >= k:
+                continue
+            at_r = float(walls[r]) - attempts[j][0]
+            if j in offset and k not in offset:
+                offset[k], changed = offset[j] + at_r, True
+            elif k in offset and j not in offset:
+                offset[j], changed = offset[k] - at_r, True
+    at_step = {step: offset[k] + float(walls[step]) - attempts[k][0]
+               for step, k in owner.items() if k is not None and k in offset}
+    return ev["env_step"].map(at_step).astype("float64")
+
+
+def calibration_seconds(meta: Mapping[str, Any]) -> float | None:
+    """Mean calibration time (:mod:`benchmarks.calibration`) over the run's attempts that measured one with
+    the current workload version; None for a run recorded without one."""
+    from benchmarks import calibration
+
+    times = [float(c["seconds"]) for a in meta.get("history") or []
+             if isinstance(c := a.get("calibration"), dict) and c.get("workload") == calibration.WORKLOAD
+             and c.get("version") == calibration.VERSION]
+    return float(np.mean(times)) if times else None
+
+
 def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
     """One row per run folder under ``root``: identity, state, steps, timings, parameter count, the maximum
     return scores are made with (NaN: raw returns).
@@ -440,7 +502,10 @@ def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
             "status": DAMAGED if damage else run_state(meta, d),
             "env_steps": int(meta.get("env_steps", 0) or 0),
             "target_steps": meta.get("steps"),
-            "wall_s": timings.get("total_s"),
+            # what the run cost: its counted time and its attempts' lost work
+            "wall_s": (None if timings.get("total_s") is None
+                       else float(timings["total_s"]) + float(timings.get("lost_s") or 0.0)),
+            "calibration_s": calibration_seconds(meta),
             "learn_s": timings.get("learn_s"),
             "eval_s": timings.get("eval_s"),
             "steps_per_s": meta.get("steps_per_s"),
@@ -453,7 +518,7 @@ def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
         all_overrides.append(ov)
     healthy = [i for i, r in enumerate(rows) if r["status"] != DAMAGED]
     _assign_labels([rows[i] for i in healthy], [all_overrides[i] for i in healthy])
-    cols = list(META_COLUMNS) + ["env_steps", "target_steps", "wall_s", "learn_s", "eval_s",
+    cols = list(META_COLUMNS) + ["env_steps", "target_steps", "wall_s", "calibration_s", "learn_s", "eval_s",
                                  "steps_per_s", "params", "max_return", "error", "path"]
     return pd.DataFrame(rows, columns=cols)
 
@@ -462,7 +527,9 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
     """All eval episodes under ``root`` as one long-format DataFrame.
 
     Columns: run_id, algo, group, label, env, seed, preset, overrides, status, env_step, episode,
-    return, score, score_unit, wall_time, and the :data:`PROBE_COLUMNS` (NaN where an evaluation has no
+    return, score, score_unit, wall_time, elapsed_s (the run's compute seconds at the evaluation:
+    :func:`elapsed_at_evals`), calibration_s (the run's, :func:`calibration_seconds`; NaN without one), and
+    the :data:`PROBE_COLUMNS` (NaN where an evaluation has no
     probe, e.g. in runs from before it). One row per eval episode. ``score`` is the return over the maximum
     return the env declares (GMDP tasks: return / 1000), else the raw return; ``score_unit`` says which
     (:func:`benchmarks.scores.score_unit`). Runs without evaluations, and damaged ones, contribute no rows
@@ -476,20 +543,25 @@ def load(root: str | os.PathLike[str]) -> pd.DataFrame:
         try:
             if r.status == DAMAGED:
                 raise DamagedRun(r.error)
-            ev = RunFiles(Path(r.path)).read_eval()
+            files = RunFiles(Path(r.path))
+            ev = files.read_eval()
+            meta = files.read_meta() or {}
         except DamagedRun as e:  # (or damaged since load_runs read it)
             logger.warning("run %s is damaged and left out: %s", r.run_id, e)
             continue
         if not len(ev):
             continue
         ev = ev.reindex(columns=[*ev.columns, *(c for c in PROBE_COLUMNS if c not in ev)])
+        ev[ELAPSED] = elapsed_at_evals(ev, meta).to_numpy()
+        ev["calibration_s"] = np.nan if r.calibration_s is None or pd.isna(r.calibration_s) else r.calibration_s
         for c in META_COLUMNS:
             ev[c] = getattr(r, c)
         max_ret = None if pd.isna(r.max_return) else float(r.max_return)
         ev["score"] = ev["return"].astype("float64") / (max_ret or 1.0)
         ev["score_unit"] = score_unit(max_ret)
         frames.append(ev)
-    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "score_unit", "wall_time", *PROBE_COLUMNS]
+    cols = list(META_COLUMNS) + list(EVAL_COLUMNS[:3]) + ["score", "score_unit", "wall_time", ELAPSED,
+                                                          "calibration_s", *PROBE_COLUMNS]
     if not frames:
         return pd.DataFrame(columns=cols)
     df = pd.concat(frames, ignore_index=True)
