@@ -167,6 +167,20 @@ def curve_estimates(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: 
     return out
 
 
+def elapsed_at_steps(df: pd.DataFrame, env: str, normalized: bool = False) -> dict[str, pd.Series]:
+    """Per label on ``env``: the mean over seeds of the runs' compute time at each eval step (seconds;
+    ``normalized``: in calibration workloads, each run's time over its calibration seconds, NaN for a run
+    recorded without a calibration). Seeds whose time at a step is unknown are left out of its mean."""
+    if "elapsed_s" not in df or (normalized and "calibration_s" not in df):  # e.g. a frame made by hand
+        return {}
+    rows = df[(df["env"] == env) & (df["episode"] == 0)]
+    t = rows["elapsed_s"].astype("float64")
+    if normalized:
+        t = t / rows["calibration_s"].astype("float64")
+    per_seed = rows.assign(t=t).groupby(["label", "env_step"])["t"].mean()
+    return {lb: s.droplevel(0) for lb, s in per_seed.groupby(level=0)}
+
+
 def profile_estimates(df: pd.DataFrame, taus: np.ndarray | None = None, reps: int = DEFAULT_REPS,
                       seed: int = 0) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Score-distribution performance profiles of final scores: taus (n,), profile (n,), CIs (2, n)."""
@@ -295,7 +309,8 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
                envs: Sequence[str] | None = None) -> list[Path]:
     """Write every figure of the store (or long DataFrame) ``data`` into ``out_dir``; returns the paths.
 
-    Figures: ``curve_<env>`` (IQM vs env steps, one per env), and over the envs every algorithm ran:
+    Figures: ``curve_<env>`` (IQM vs env steps, one per env), ``curve_cpu_<env>`` (the same IQM against
+    the runs' compute hours at each step, :func:`elapsed_at_steps`), and over the envs every algorithm ran:
     ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``profile`` (performance profiles),
     ``improvement`` (P(variant > tdmpc) for eq-tdmpc and tdmpc-aug; only when both exist). Where no env
     was run by every algorithm (a store of several tiers), those three are drawn per env instead
@@ -353,7 +368,40 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
                       f"steps every seed reached.\nBand: {ci_text}.", below_in=0.05)
         written += _save(fig, out, f"curve_{_slug(env)}", formats)
         plt.close(fig)
+        written += _cpu_curve(df, env, curves, colors, ci_text, formats, out)
     return written
+
+
+def _cpu_curve(df: pd.DataFrame, env: str, curves: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+               colors: Mapping[str, Any], ci_text: str, formats: Sequence[str], out: Path) -> list[Path]:
+    """``curve_cpu_<env>``: the IQM curve of ``curves`` against the runs' compute hours at each eval step."""
+    import matplotlib.pyplot as plt
+
+    hours = elapsed_at_steps(df, env)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for lb, (x, pt, ci) in curves.items():
+        h = hours.get(lb, pd.Series(dtype="float64")).reindex(x).to_numpy() / 3600
+        ok = np.isfinite(h)
+        if not ok.any():
+            continue
+        ax.plot(h[ok], pt[ok], color=colors[lb], linewidth=2, label=lb)
+        ax.fill_between(h[ok], ci[0][ok], ci[1][ok], color=colors[lb], alpha=0.2)
+    if not ax.lines:
+        plt.close(fig)
+        return []
+    _score_axis(ax.yaxis)
+    ax.set_xlim(left=0)
+    ax.set_xlabel("CPU hours per run (mean over seeds; one core, raw)", fontsize="large")
+    ax.set_ylabel(f"IQM {score_label(df, [env])}", fontsize="large")
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{env}: IQM against compute")
+    ax.legend(loc="best", fontsize="medium")
+    _caption(fig, "x: the runs' compute time at each evaluation (their time counted in run.json, lost work left "
+                  "out), as recorded\non their machines; `gmdp-bench report` gives it normalized by each run's "
+                  f"calibration too.\nBand: {ci_text}.", below_in=0.6)
+    paths = _save(fig, out, f"curve_cpu_{_slug(env)}", formats)
+    plt.close(fig)
+    return paths
 
 
 def _final_figures(df: pd.DataFrame, out: Path, suffix: str, colors: Mapping[str, Any], ci_text: str, reps: int,

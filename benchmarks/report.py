@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.plots import DEFAULT_REPS, _final_at, _seeded, curve_estimates, per_run_scores, with_seeds
+from benchmarks.plots import (DEFAULT_REPS, _final_at, _seeded, curve_estimates, elapsed_at_steps, per_run_scores,
+                              with_seeds)
 from benchmarks.scores import score_unit
 from benchmarks.store import DAMAGED, load, load_runs
 
@@ -38,6 +39,11 @@ def _compute_line(done: pd.DataFrame, what: str) -> str:
     per_label = ", ".join(f"{lb} {h:.1f} h" for lb, h in hours.items())
     return (f"Compute{what}: {hours.sum():.1f} h over {len(done)} finished runs ({per_label}; the sum of their "
             "wall times).")
+
+
+def _fmt_norm(units: float | None) -> str:
+    """A time in calibration workloads, in thousands."""
+    return "—" if units is None or not np.isfinite(units) else f"{units / 1000:.1f}k"
 
 
 def _fmt_rate(x: float | None) -> str:
@@ -73,6 +79,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
         table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
         curves[lb] = table.mean(axis=0)
     best = max((float(v.mean()) for v in finals.values()), default=float("nan"))
+    raw_s, norm = elapsed_at_steps(df, env), elapsed_at_steps(df, env, normalized=True)
     rows = []
     for lb in labels:
         r = runs[(runs["env"] == env) & (runs["label"] == lb)]
@@ -80,7 +87,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
         row = {"algorithm": lb, "runs": len(r), "done": len(done),
                "failed": int((r["status"] == "failed").sum()), "final_step": final_step.get(lb),
                "score": np.nan, "ci_low": np.nan, "ci_high": np.nan, "iqm": np.nan,
-               "steps_to_80": None,
+               "steps_to_80": None, "cpu_to_80_s": np.nan, "cpu_to_80_norm": np.nan,
                "wall_s": float(done["wall_s"].astype(float).mean()) if len(done) else np.nan,
                "steps_per_s": float(done["steps_per_s"].astype(float).mean()) if len(done) else np.nan,
                "params": float(r["params"].astype(float).mean()) if len(r) else np.nan,
@@ -97,6 +104,9 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                 curve = curves[lb]
                 hit = curve[curve >= THRESHOLD * best]
                 row["steps_to_80"] = int(hit.index[0]) if len(hit) else None
+                if len(hit):
+                    row["cpu_to_80_s"] = float(raw_s.get(lb, {}).get(hit.index[0], np.nan))
+                    row["cpu_to_80_norm"] = float(norm.get(lb, {}).get(hit.index[0], np.nan))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -155,7 +165,11 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
              f"stratified bootstrap over seeds (rliable, {reps} reps, seed {seed}). IQM over seeds. "
              f"Steps to {THRESHOLD:.0%}: first eval step where the seed-mean score reaches {THRESHOLD:.0%} "
              f"of the best final score in that env (— where that best is below {MIN_BEST_SCORE}: nothing "
-             "was learned). Wall time and steps/s are per run (mean over the finished runs). "
+             f"was learned). CPU time to {THRESHOLD:.0%}: the runs' compute time when they recorded that "
+             "evaluation (one core; lost work left out), mean over the seeds whose time is known, raw and "
+             "normalized: each run's time divided by its machine's calibration time "
+             "(`benchmarks.calibration`, measured by every attempt; — for runs recorded without one), in "
+             "thousands of calibration workloads. Wall time and steps/s are per run (mean over the finished runs). "
              "Equivariance: |pi(rho_S(g) s) - rho_A(g) pi(s)| at the final evaluation, over every element of the "
              "group named and a few visited states: mean over seeds of its mean / max over seeds of its max.",
              ""]
@@ -164,8 +178,9 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
         unit = score_unit(next(iter(runs.loc[runs["env"] == env, "max_return"].dropna()), None))
         lines += [f"## {env}", "", f"Score: {unit}.", "",
                   "| algorithm | runs (done/failed) | final step | score [95% CI] | IQM | steps to 80% "
-                  "| wall time | steps/s | params | equivariance mean / max (group) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| CPU time to 80% (raw / normalized) | wall time | steps/s | params "
+                  "| equivariance mean / max (group) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in t.itertuples(index=False):
             score = ("—" if not np.isfinite(r.score)
                      else f"{r.score:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]")
@@ -173,7 +188,8 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
             eqv = ("—" if not np.isfinite(r.equivariance)
                    else f"{r.equivariance:.2g} / {r.equivariance_max:.2g} ({r.probe_group})")
             lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
-                         f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | {_fmt_duration(r.wall_s)} | "
+                         f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | "
+                         f"{_fmt_duration(r.cpu_to_80_s)} / {_fmt_norm(r.cpu_to_80_norm)} | {_fmt_duration(r.wall_s)} | "
                          f"{_fmt_rate(r.steps_per_s)} | {_fmt_int(r.params)} | {eqv} |")
         curve = curve_table(df, env, reps, seed)
         if len(curve):

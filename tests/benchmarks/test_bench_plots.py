@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmarks import plots, report
+from benchmarks import calibration, plots, report
 from benchmarks.store import PROBE_COLUMNS, RunFiles
 
 ENVS = ("GMDP/A-v0", "GMDP/B-v0")
@@ -215,9 +215,11 @@ def test_report_table_from_store(tmp_path: Path) -> None:
         f.write_meta({"algo": algo, "group": "O" if algo == "eq-tdmpc" else None, "env": env, "seed": seed,
                       "preset": "cpu", "overrides": {}, "status": "done", "env_steps": 3000, "steps": 3000,
                       "timings": {"total_s": 3725.0}, "steps_per_s": 12.5,
-                      "param_counts": {"total": 1234 if algo == "tdmpc" else 1200}})
-        for step, gs in g.groupby("env_step"):
-            f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0)
+                      "param_counts": {"total": 1234 if algo == "tdmpc" else 1200},
+                      "history": [{"calibration": {"workload": calibration.WORKLOAD, "version": calibration.VERSION,
+                                                   "seconds": 0.1 * (1 + seed)}}]})
+        for step, gs in g.groupby("env_step"):  # compute time 1 s an env step
+            f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0, elapsed_s=float(step))
     # An unfinished run (here interrupted: "partial") counts as a run but not in the cost columns.
     f = RunFiles(tmp_path / "eq-tdmpc-O_running")
     f.dir.mkdir()
@@ -230,7 +232,7 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
              for ln in section.split("\nRuns (")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
     eq = cells["eq-tdmpc-O"]
-    assert eq[1] == "3 (2/0)" and eq[2] == "3,000" and eq[6] == "1:02:05" and eq[7] == "12.5" and eq[8] == "1,200"
+    assert eq[1] == "3 (2/0)" and eq[2] == "3,000" and eq[7] == "1:02:05" and eq[8] == "12.5" and eq[9] == "1,200"
     # Score and steps to 80%, from the stored evaluations: episode mean per seed, then the seed mean.
     ev = report.load(tmp_path)
     curve = ev[ev.env == ENVS[0]].groupby(["label", "env_step", "seed"])["score"].mean().groupby(
@@ -239,6 +241,8 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     reached = curve[curve >= report.THRESHOLD * final.max()].reset_index()
     assert reached["label"].tolist() == ["eq-tdmpc-O"] * 2 and reached["env_step"].min() == 2000
     assert eq[3].startswith(f"{final['eq-tdmpc-O']:.3f} [") and eq[5] == "2,000"
+    # CPU time to 80%: the seeds' time at 2,000 steps, raw and over each seed's calibration (0.1 s, 0.2 s)
+    assert eq[6] == "0:33:20 / 15.0k" and cells["tdmpc"][6] == "— / —"
     assert cells["tdmpc"][3].startswith(f"{final['tdmpc']:.3f} [") and cells["tdmpc"][5] == "—"
     t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
     assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]
@@ -276,8 +280,8 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
     assert "equivariance mean / max (group)" in text
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
              for ln in text.split("\nRuns (")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
-    assert cells["eq-tdmpc-O"][9] == "1e-07 / 5e-07 (O)"  # mean over seeds of the mean, max of the max
-    assert cells["tdmpc"][9] == "0.4 / 1.1 (I)"
+    assert cells["eq-tdmpc-O"][10] == "1e-07 / 5e-07 (O)"  # mean over seeds of the mean, max of the max
+    assert cells["tdmpc"][10] == "0.4 / 1.1 (I)"
     # Runs from before the probe (no columns in eval.csv) show a dash.
     for p in tmp_path.glob("tdmpc_*/eval.csv"):
         p.write_text("env_step,episode,return,wall_time\n2000,0,20.0,0.0\n")
