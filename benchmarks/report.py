@@ -122,6 +122,37 @@ def curve_table(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int 
     return pd.DataFrame(rows, columns=["algorithm", "seeds", "env_step", "iqm", "ci_low", "ci_high"])
 
 
+def separation_table(curve: pd.DataFrame, algo_of: dict[str, str]) -> pd.DataFrame:
+    """Where the IQM curves of each symmetric variant and its baseline (``plots.improvement_pairs``) are apart:
+    the eval steps both reached at which the variant's 95% CI lies wholly above the baseline's, or wholly
+    below it (the unrounded intervals do not meet), and the steps where they overlap."""
+    from benchmarks.plots import improvement_pairs
+
+    by = {lb: g.set_index("env_step") for lb, g in curve.groupby("algorithm")}
+    rows = []
+    for x, y in improvement_pairs(list(by), algo_of):
+        steps = sorted(set(by[x].index) & set(by[y].index))
+        a, b = by[x].loc[steps], by[y].loc[steps]
+        above = [s for s in steps if a.at[s, "ci_low"] > b.at[s, "ci_high"]]
+        below = [s for s in steps if a.at[s, "ci_high"] < b.at[s, "ci_low"]]
+        rows.append({"variant": x, "baseline": y, "steps": steps, "above": above, "below": below,
+                     "overlap": [s for s in steps if s not in above and s not in below]})
+    return pd.DataFrame(rows, columns=["variant", "baseline", "steps", "above", "below", "overlap"])
+
+
+def _steps_text(steps: list[int], every: list[int]) -> str:
+    """``steps``, a subset of the eval steps ``every``, as runs of consecutive evaluations: ``15k-40k, 55k``
+    (— for none)."""
+    if not steps:
+        return "—"
+    nxt = dict(zip(every, every[1:]))
+    runs: list[list[int]] = [[steps[0]]]
+    for s in steps[1:]:
+        (runs[-1].append(s) if nxt.get(runs[-1][-1]) == s else runs.append([s]))
+    k = (lambda v: f"{v / 1000:g}k")
+    return ", ".join(k(r[0]) if len(r) == 1 else f"{k(r[0])}-{k(r[-1])}" for r in runs)
+
+
 def _curve_lines(t: pd.DataFrame) -> list[str]:
     """``curve_table`` as markdown: one row per eval step, one column per label (— where not reached)."""
     labels = list(dict.fromkeys(t["algorithm"]))
@@ -195,6 +226,13 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
         if len(curve):
             lines += ["", "IQM score [95% CI] over seeds at each evaluation (the numbers of the curve figure; "
                       "a label's steps are those all its seeds reached):", "", *_curve_lines(curve)]
+            apart = separation_table(curve, dict(zip(df["label"], df["algo"])))
+            if len(apart):
+                lines += ["", "Where the IQM curves are apart: the variant's 95% CI wholly above, or wholly below, "
+                          "the baseline's (unrounded intervals that do not meet), at the eval steps both reached:",
+                          "", "| variant | baseline | CI above | CI below | overlap |", "|---|---|---|---|---|"]
+                lines += [f"| {r.variant} | {r.baseline} | {_steps_text(r.above, r.steps)} | "
+                          f"{_steps_text(r.below, r.steps)} | {_steps_text(r.overlap, r.steps)} |" for r in apart.itertuples(index=False)]
         lines += ["", "Runs (wall time and steps/s so far for a run not finished):", "",
                   "| algorithm | seed | status | env steps | last eval: step, score | wall time | steps/s |",
                   "|---|---|---|---|---|---|---|"]

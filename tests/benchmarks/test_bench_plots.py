@@ -230,7 +230,7 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     assert f"## {ENVS[0]}" in text and f"## {ENVS[1]}" in text
     section = text.split(f"## {ENVS[1]}")[0]
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
-             for ln in section.split("\nRuns (")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
+             for ln in section.split("\nIQM score")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
     eq = cells["eq-tdmpc-O"]
     assert eq[1] == "3 (2/0)" and eq[2] == "3,000" and eq[7] == "1:02:05" and eq[8] == "12.5" and eq[9] == "1,200"
     # Score and steps to 80%, from the stored evaluations: episode mean per seed, then the seed mean.
@@ -279,7 +279,7 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
     text = report.render(tmp_path, reps=50, seed=0)
     assert "equivariance mean / max (group)" in text
     cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
-             for ln in text.split("\nRuns (")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
+             for ln in text.split("\nIQM score")[0].splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))}
     assert cells["eq-tdmpc-O"][10] == "1e-07 / 5e-07 (O)"  # mean over seeds of the mean, max of the max
     assert cells["tdmpc"][10] == "0.4 / 1.1 (I)"
     # Runs from before the probe (no columns in eval.csv) show a dash.
@@ -330,3 +330,24 @@ def test_raw_return_envs_are_labelled_and_kept_out_of_normalized_aggregates(tmp_
     assert plots.final_score_matrices(only_raw)[1] == [ENVS[1]]  # alone, raw envs are aggregated
     taus, _, _ = plots.profile_estimates(only_raw, reps=20)
     assert taus[-1] == max(m.max() for m in plots.final_score_matrices(only_raw)[0].values()) > 1.0
+
+
+def test_separation_table_names_the_steps_where_the_intervals_do_not_meet() -> None:
+    steps = [5000, 10000, 15000, 20000, 25000]
+    base = pd.DataFrame({"algorithm": "tdmpc", "seeds": 5, "env_step": steps, "iqm": 0.5,
+                         "ci_low": 0.4, "ci_high": 0.6})
+    # above at 10k-15k and 25k, below at 5k; at 20k the intervals touch (0.6 == 0.6): overlap, not apart
+    low = [0.1, 0.61, 0.7, 0.6, 0.65]
+    high = [0.39, 0.9, 0.9, 0.9, 0.9]
+    var = pd.DataFrame({"algorithm": "eq-tdmpc-O", "seeds": 5, "env_step": steps, "iqm": 0.7,
+                        "ci_low": low, "ci_high": high})
+    t = report.separation_table(pd.concat([base, var]), {"tdmpc": "tdmpc", "eq-tdmpc-O": "eq-tdmpc"})
+    r = t.iloc[0]
+    assert (r.variant, r.baseline) == ("eq-tdmpc-O", "tdmpc")
+    assert r.above == [10000, 15000, 25000] and r.below == [5000] and r.overlap == [20000]
+    assert report._steps_text(r.above, r.steps) == "10k-15k, 25k"
+    assert report._steps_text([], r.steps) == "—"
+    # control: shift the variant's interval into the baseline's and nothing is apart
+    var["ci_low"], var["ci_high"] = 0.45, 0.55
+    t = report.separation_table(pd.concat([base, var]), {"tdmpc": "tdmpc", "eq-tdmpc-O": "eq-tdmpc"})
+    assert t.iloc[0].above == [] and t.iloc[0].below == [] and len(t.iloc[0].overlap) == 5
