@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import io
 import json
 import os
@@ -287,3 +288,40 @@ def test_scores_use_the_maximum_return_the_run_recorded(tmp_path: Path) -> None:
     assert df.loc["raw", "score"] == df.loc["old-other", "score"] == 300.0
     assert df["score_unit"].to_dict() == {"gmdp": "return / 1000", "half": "return / 500", "raw": "raw return",
                                           "old-gmdp": "return / 1000", "old-other": "raw return"}
+
+
+def _evals(steps_walls: list[tuple[int, float]]) -> pd.DataFrame:
+    return pd.DataFrame({"env_step": [s for s, _ in steps_walls], "wall_time": [w for _, w in steps_walls]})
+
+
+def test_elapsed_at_evals_reconstructs_the_compute_time_of_runs_recorded_without_it() -> None:
+    t0 = datetime.datetime(2026, 1, 1, tzinfo=datetime.timezone.utc).timestamp()
+    iso = (lambda t: datetime.datetime.fromtimestamp(t, datetime.timezone.utc).isoformat())
+    # attempt 1 from zero at t0: evals at +100 and +200; killed. Attempt 2 at t0 + 1000 resumes from 200:
+    # its evals count from the time of 200's evaluation (200 s).
+    ev = _evals([(100, t0 + 100), (200, t0 + 200), (300, t0 + 1150)])
+    meta = {"history": [{"started_at": iso(t0), "resumed_from": None},
+                        {"started_at": iso(t0 + 1000), "resumed_from": 200}]}
+    assert store.elapsed_at_evals(ev, meta).tolist() == [100.0, 200.0, 350.0]
+    # The eval of the resumed step recorded by the resumed attempt itself: attempt 2's offset comes only from
+    # the run's end (total_s at ended_at); attempt 1 keeps its own.
+    ev = _evals([(100, t0 + 100), (200, t0 + 1010), (300, t0 + 1110)])
+    meta = {"status": "done", "ended_at": iso(t0 + 1110), "timings": {"total_s": 500.0},
+            "history": [{"started_at": iso(t0), "resumed_from": None},
+                        {"started_at": iso(t0 + 1000), "resumed_from": 200}]}
+    assert store.elapsed_at_evals(ev, meta).tolist() == [100.0, 400.0, 500.0]
+    meta.pop("status")  # control: without the run's end nothing tells attempt 2's offset
+    assert store.elapsed_at_evals(ev, meta).isna().tolist() == [False, True, True]
+    # A recorded column wins.
+    ev["elapsed_s"] = [1.0, 2.0, 3.0]
+    assert store.elapsed_at_evals(ev, meta).tolist() == [1.0, 2.0, 3.0]
+
+
+def test_calibration_seconds_is_the_mean_over_attempts_of_the_current_workload() -> None:
+    from benchmarks import calibration
+
+    cal = {"workload": calibration.WORKLOAD, "version": calibration.VERSION}
+    meta = {"history": [{"calibration": {**cal, "seconds": 0.1}}, {"calibration": {**cal, "seconds": 0.3}},
+                        {"calibration": {**cal, "version": calibration.VERSION + 1, "seconds": 9.0}}, {}]}
+    assert store.calibration_seconds(meta) == pytest.approx(0.2)
+    assert store.calibration_seconds({"history": [{}]}) is None

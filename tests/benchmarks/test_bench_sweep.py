@@ -133,6 +133,15 @@ def test_sweep_store_contents(sweep: Path) -> None:
     # maximum return the env declares.
     assert meta["runtime"] == {"threads": 1, "flush_denormal": True, "keep_freed_memory": True}
     assert meta["max_return"] == 1000.0
+    # Each attempt records its provenance and a calibration of its machine; evaluations, the run's compute
+    # time at each (lost work apart: none here).
+    (attempt,) = meta["history"]
+    assert attempt["outcome"] == "done" and attempt["git"] == meta["git"] and attempt["versions"] == meta["versions"]
+    assert attempt["host"]["cpu_model"] == meta["host"]["cpu_model"]
+    assert attempt["calibration"]["seconds"] > 0 and attempt["calibration"]["threads"] == 1
+    assert meta["timings"]["lost_s"] == 0.0 and 0 < attempt["wall_s"] == pytest.approx(meta["timings"]["total_s"])
+    elapsed = RunFiles(Path(runs["path"][0])).read_eval().groupby("env_step")["elapsed_s"].first()
+    assert elapsed.is_monotonic_increasing and 0 < elapsed.iloc[-1] <= meta["timings"]["total_s"]
     train = RunFiles(Path(runs["path"][0])).read_train()
     assert train["env_step"].is_monotonic_increasing and train["env_step"].max() == 600
     assert {"consistency_loss", "steps_per_s"} <= set(train)
@@ -282,6 +291,10 @@ def test_resume_after_sigkill_gives_the_same_curve(sweep: Path, tmp_path: Path) 
     resumed = json.loads((killed / ref_run.name / "run.json").read_text())
     assert resumed["status"] == "done" and resumed["attempts"] == 2
     assert resumed["history"][-1]["resumed_from"] >= 300
+    # the killed attempt keeps its provenance and is marked as killed; the resumed one has its own
+    first, second = resumed["history"]
+    assert first["outcome"].startswith("killed") and first["calibration"]["seconds"] > 0 and first["git"]
+    assert second["outcome"] == "done" and second["calibration"]["seconds"] > 0
     assert [s for s, _ in _eval_returns(ref_run)] == [300, 600]
     assert _eval_returns(killed / ref_run.name) == _eval_returns(ref_run)
     assert _eval_probes(killed / ref_run.name) == _eval_probes(ref_run)  # the probe resumes exactly too
