@@ -398,7 +398,7 @@ def _cpu_curve(df: pd.DataFrame, env: str, curves: Mapping[str, tuple[np.ndarray
     ax.legend(loc="best", fontsize="medium")
     _caption(fig, "x: the runs' compute time at each evaluation (their time counted in run.json, lost work left "
                   "out), as recorded\non their machines; `gmdp-bench report` gives it normalized by each run's "
-                  f"calibration too.\nBand: {ci_text}.", below_in=0.6)
+                  f"calibration too.\nBand: {ci_text}.", below_in=0.45)
     paths = _save(fig, out, f"curve_cpu_{_slug(env)}", formats)
     plt.close(fig)
     return paths
