@@ -41,9 +41,13 @@ def _compute_line(done: pd.DataFrame, what: str) -> str:
             "wall times).")
 
 
-def _fmt_norm(units: float | None) -> str:
-    """A time in calibration workloads, in thousands."""
-    return "—" if units is None or not np.isfinite(units) else f"{units / 1000:.1f}k"
+def _fmt_norm(units: float | None, calibrated: tuple[int, int] | None = None) -> str:
+    """A time in calibration workloads, in thousands; ``calibrated``: (seeds with a calibration, seeds), named
+    where the mean is over some of the seeds only."""
+    if units is None or not np.isfinite(units):
+        return "—"
+    part = f" ({calibrated[0]} of {calibrated[1]} seeds)" if calibrated and calibrated[0] < calibrated[1] else ""
+    return f"{units / 1000:.1f}k{part}"
 
 
 def _fmt_rate(x: float | None) -> str:
@@ -87,7 +91,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
         row = {"algorithm": lb, "runs": len(r), "done": len(done),
                "failed": int((r["status"] == "failed").sum()), "final_step": final_step.get(lb),
                "score": np.nan, "ci_low": np.nan, "ci_high": np.nan, "iqm": np.nan,
-               "steps_to_80": None, "cpu_to_80_s": np.nan, "cpu_to_80_norm": np.nan,
+               "steps_to_80": None, "cpu_to_80_s": np.nan, "cpu_to_80_norm": np.nan, "calibrated": None,
                "wall_s": float(done["wall_s"].astype(float).mean()) if len(done) else np.nan,
                "steps_per_s": float(done["steps_per_s"].astype(float).mean()) if len(done) else np.nan,
                "params": float(r["params"].astype(float).mean()) if len(r) else np.nan,
@@ -105,8 +109,12 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                 hit = curve[curve >= THRESHOLD * best]
                 row["steps_to_80"] = int(hit.index[0]) if len(hit) else None
                 if len(hit):
+                    at = df[(df["env"] == env) & (df["label"] == lb) & (df["env_step"] == hit.index[0])
+                            & (df["episode"] == 0)]
                     row["cpu_to_80_s"] = float(raw_s.get(lb, {}).get(hit.index[0], np.nan))
                     row["cpu_to_80_norm"] = float(norm.get(lb, {}).get(hit.index[0], np.nan))
+                    if "calibration_s" in at:  # the seeds the normalized mean is over
+                        row["calibrated"] = (int(at["calibration_s"].notna().sum()), len(at))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -220,7 +228,7 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
                    else f"{r.equivariance:.2g} / {r.equivariance_max:.2g} ({r.probe_group})")
             lines.append(f"| {r.algorithm} | {r.runs} ({r.done}/{r.failed}) | {_fmt_int(r.final_step)} | "
                          f"{score} | {iqm} | {_fmt_int(r.steps_to_80)} | "
-                         f"{_fmt_duration(r.cpu_to_80_s)} / {_fmt_norm(r.cpu_to_80_norm)} | {_fmt_duration(r.wall_s)} | "
+                         f"{_fmt_duration(r.cpu_to_80_s)} / {_fmt_norm(r.cpu_to_80_norm, r.calibrated)} | {_fmt_duration(r.wall_s)} | "
                          f"{_fmt_rate(r.steps_per_s)} | {_fmt_int(r.params)} | {eqv} |")
         curve = curve_table(df, env, reps, seed)
         if len(curve):

@@ -243,6 +243,8 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     assert eq[3].startswith(f"{final['eq-tdmpc-O']:.3f} [") and eq[5] == "2,000"
     # CPU time to 80%: the seeds' time at 2,000 steps, raw and over each seed's calibration (0.1 s, 0.2 s)
     assert eq[6] == "0:33:20 / 15.0k" and cells["tdmpc"][6] == "— / —"
+    # a normalized mean over some of the seeds says over how many
+    assert report._fmt_norm(15000.0, (1, 2)) == "15.0k (1 of 2 seeds)" and report._fmt_norm(15000.0, (2, 2)) == "15.0k"
     assert cells["tdmpc"][3].startswith(f"{final['tdmpc']:.3f} [") and cells["tdmpc"][5] == "—"
     t = report.env_table(report.load(tmp_path), report.load_runs(tmp_path), ENVS[0], reps=100)
     assert t.set_index("algorithm").loc["eq-tdmpc-O", "score"] > t.set_index("algorithm").loc["tdmpc", "score"]
