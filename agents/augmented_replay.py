@@ -28,7 +28,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.groups import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
+from agents.group_choice import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
 
 __all__ = ["AugmentedReplayBuffer"]
 

@@ -209,7 +209,7 @@ class SAC:
         if not c.augment:
             return {}
         from agents.augmented_replay import AugmentedReplayBuffer
-        from agents.groups import require_symmetry
+        from agents.group_choice import require_symmetry
 
         sym = require_symmetry(getattr(env.unwrapped, "symmetry", None), self.obs_dim, self.act_dim,
                                f"augment={c.augment!r}")

@@ -56,7 +56,7 @@ def probe(agent: Agent, algo: str, env: gym.Env, states: np.ndarray, seed: int) 
     It does not apply without states, or to an env without a symmetry.
     """
     import agents
-    from agents.groups import default_group
+    from agents.group_choice import default_group
     from gmdp_envs import policy_equivariance
 
     sym = getattr(env.unwrapped, "symmetry", None)

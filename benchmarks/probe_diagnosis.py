@@ -95,7 +95,7 @@ def diagnose(agent: Any, env: Any, seed: int, *, episodes: int = 5, probe_states
     """One row per (probed state, group element) of the evaluation at ``agent.env_steps``: the probe's
     ``gap`` and :func:`parting`'s columns. ``env``: an env of the agent's task (it is evaluated in)."""
     import agents
-    from agents.groups import default_group
+    from agents.group_choice import default_group
     from benchmarks.probe import VisitedStates, pick_states
     from benchmarks.runner import eval_seed
 

@@ -20,7 +20,7 @@ from stable_baselines3 import SAC, TD3
 
 import gmdp_envs
 from agents.augmented_replay import AugmentedReplayBuffer
-from agents.groups import resolve_group
+from agents.group_choice import resolve_group
 
 ALGOS = {"sac": SAC, "td3": TD3}
 

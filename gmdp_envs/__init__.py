@@ -38,7 +38,7 @@ choose_gl_backend()  # before any env module imports dm_control
 
 from gmdp_envs.equivariance_probe import EquivarianceGap, policy_equivariance
 from gmdp_envs.group_matrices import GroupMatrices
-from gmdp_envs.groups import FiniteGroup, finite_group
+from gmdp_envs.point_groups import FiniteGroup, finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
 __all__ = [

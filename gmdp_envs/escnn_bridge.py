@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from gmdp_envs.groups import GROUPS_3D, finite_group, parse_planar_name
+from gmdp_envs.point_groups import GROUPS_3D, finite_group, parse_planar_name
 
 __all__ = ["field_types", "escnn_standard_matrix"]
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from gmdp_envs import escnn_bridge
 from gmdp_envs.group_matrices import GroupMatrices
-from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
+from gmdp_envs.point_groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
 
 __all__ = ["KINDS", "Field", "make_fields", "GeometricSymmetry"]
 

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from agents import DEFAULT_PRESET
-from agents.groups import require_symmetry, resolve_group
+from agents.group_choice import require_symmetry, resolve_group
 from agents.params import count_params
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from agents import checkpoint, trainer
 from agents.config import config_from_dict
-from agents.groups import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
+from agents.group_choice import AUGMENT_CONSEQUENCE, require_symmetry, resolve_group
 from agents.params import param_counts
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer

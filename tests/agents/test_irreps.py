@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from agents.equivariant import irreps
-from gmdp_envs.groups import finite_group
+from gmdp_envs.point_groups import finite_group
 from gmdp_envs.symmetry import KINDS, GeometricSymmetry
 
 GROUPS = [("C1", 2), ("C2", 2), ("D1", 2), ("D2", 2), ("D3", 2), ("D4", 2), ("D6", 2), ("D8", 2),
@@ -119,7 +119,7 @@ def test_deterministic_within_and_across_processes():
         assert np.array_equal(x.matrices, y.matrices)
     assert np.array_equal(a.regular_representation.change_of_basis, b.regular_representation.change_of_basis)
     code = ("import hashlib; from agents.equivariant.irreps import irrep_group; "
-            "from gmdp_envs.groups import finite_group; g = irrep_group(finite_group('O', 3)); "
+            "from gmdp_envs.point_groups import finite_group; g = irrep_group(finite_group('O', 3)); "
             "print(hashlib.sha256(g.regular_representation.change_of_basis.tobytes()).hexdigest())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == hashlib.sha256(a.regular_representation.change_of_basis.tobytes()).hexdigest()

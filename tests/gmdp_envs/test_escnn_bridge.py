@@ -10,7 +10,7 @@ import pytest
 
 from gmdp_envs import escnn_bridge
 from gmdp_envs.escnn_bridge import escnn_standard_matrix
-from gmdp_envs.groups import finite_group
+from gmdp_envs.point_groups import finite_group
 from gmdp_envs.symmetry import GeometricSymmetry
 
 GROUPS_2D = [f"{k}{n}" for k in "CD" for n in range(1, 9)]

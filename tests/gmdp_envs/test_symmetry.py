@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from gmdp_envs.groups import finite_group
+from gmdp_envs.point_groups import finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
 
@@ -266,7 +266,7 @@ def test_equality_and_hash() -> None:
 
 def test_import_is_numpy_only() -> None:
     code = (
-        "import sys, gmdp_envs, gmdp_envs.symmetry, gmdp_envs.groups, gmdp_envs.escnn_bridge\n"
+        "import sys, gmdp_envs, gmdp_envs.symmetry, gmdp_envs.point_groups, gmdp_envs.escnn_bridge\n"
         "bad = [m for m in ('torch', 'escnn') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )

@@ -1,11 +1,11 @@
-"""Finite groups of gmdp_envs.groups: group axioms, orders, conventions and name validation."""
+"""Finite groups of gmdp_envs.point_groups: group axioms, orders, conventions and name validation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
+from gmdp_envs.point_groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
 
 PLANAR = [f"{k}{n}" for k in "CD" for n in (1, 2, 3, 4, 5, 6, 8, 12)]
 ALL = [(n, 2) for n in PLANAR] + [(n, 3) for n in GROUPS_3D]
@@ -174,9 +174,9 @@ def test_signed_permutation_elements_are_exact() -> None:
 def test_doctests() -> None:
     import doctest
 
-    import gmdp_envs.groups
+    import gmdp_envs.point_groups
     import gmdp_envs.symmetry
 
-    for mod in (gmdp_envs.groups, gmdp_envs.symmetry):
+    for mod in (gmdp_envs.point_groups, gmdp_envs.symmetry):
         result = doctest.testmod(mod)
-        assert result.failed == 0 and (mod is gmdp_envs.groups or result.attempted > 0)
+        assert result.failed == 0 and (mod is gmdp_envs.point_groups or result.attempted > 0)
