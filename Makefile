@@ -7,7 +7,7 @@ STAMP     := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
 APT_PKGS  := gfortran g++ libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 
-.PHONY: setup sysdeps test test-fast test-numpy2 demo bench clean
+.PHONY: setup sysdeps test test-fast test-numpy2 demo clean
 
 setup: $(STAMP)
 
@@ -70,10 +70,11 @@ test-numpy2: $(NP2_VENV)/.installed
 
 # Trains from scratch every time (its runs, figures and report in DEMO_OUT are replaced; DEMO_OUT is
 # git-ignored): tdmpc and eq-tdmpc (dihedral group D4, fourier backend) on GMDP/Reacher-easy-v0 at preset
-# `demo`, 2 seeds, one run per core. See the README's "make demo" section for what to expect.
+# `demo`, 2 seeds, one run per core. Its length, evaluation cadence and episodes are the preset's
+# (agents/presets.py). See the README's "make demo" section for what to expect.
 DEMO_OUT ?= demo-out
-DEMO_RUN := --envs GMDP/Reacher-easy-v0 --seeds 2 --preset demo --set backend=fourier --steps 15000 \
-	--eval-every 3000 --eval-episodes 2 --workers 2 --threads 1 --out $(DEMO_OUT)/runs
+DEMO_RUN := --envs GMDP/Reacher-easy-v0 --seeds 2 --preset demo --set backend=fourier --workers 2 --threads 1 \
+	--out $(DEMO_OUT)/runs
 demo: setup
 	@test -n "$(strip $(DEMO_OUT))" || { echo "error: DEMO_OUT is empty" >&2; exit 2; }
 	rm -rf $(DEMO_OUT)/runs $(DEMO_OUT)/plots $(DEMO_OUT)/report.md

@@ -8,7 +8,7 @@
 
 Agent classes are imported lazily so that ``import agents`` stays cheap (no torch, escnn or SB3 import).
 Every agent satisfies :class:`agents.interface.Agent` (a Protocol); every agent class provides
-``config_class`` (a dataclass), ``PRESETS`` (preset name -> override dict), ``__init__(env, config)``,
+``config_class`` (a dataclass naming its ``PRESET_FAMILY`` in :mod:`agents.presets`), ``__init__(env, config)``,
 ``_from_checkpoint(ckpt, env)``, and the layout of its checkpoint: ``CHECKPOINT_FORMAT`` (an int, bumped
 when the layout changes) and ``CHECKPOINT_ENTRIES`` (entry -> type).
 
@@ -24,14 +24,16 @@ from typing import Any
 
 import gymnasium as gym
 
+from agents import presets
 from agents.config import field_names
 from agents.interface import Agent
+from agents.presets import DEFAULT_PRESET
 
 ALGOS: tuple[str, ...] = ("tdmpc", "eq-tdmpc", "sac", "tdmpc-aug", "sac-aug")
-PRESETS: tuple[str, ...] = ("paper", "cpu", "demo", "smoke")
-#: The preset ``make`` (and ``gmdp-bench run``) uses unless told otherwise: sized for a 2-core CPU.
-#: (``paper`` holds the published hyperparameters, the defaults of each config dataclass.)
-DEFAULT_PRESET = "cpu"
+#: The preset names, in order (their records: :mod:`agents.presets`). ``DEFAULT_PRESET`` (``cpu``, sized
+#: for a 2-core CPU) is what ``make`` and ``gmdp-bench run`` use unless told otherwise; ``paper`` holds the
+#: published hyperparameters, the defaults of each config dataclass.
+PRESETS: tuple[str, ...] = tuple(presets.PRESETS)
 
 # name -> "module:Class"; imported only when used.
 _REGISTRY: dict[str, str] = {
@@ -43,6 +45,11 @@ _REGISTRY: dict[str, str] = {
 _VARIANTS: dict[str, str] = {"tdmpc-aug": "tdmpc", "sac-aug": "sac"}
 # The config field a group goes to (``NAME:GROUP`` on the command line).
 _GROUP_FIELDS: dict[str, str] = {"eq-tdmpc": "group", "tdmpc-aug": "augment", "sac-aug": "augment"}
+
+
+# What restoring a checkpoint's entries raises when they do not fit the agent, the env or each other (torch's
+# load_state_dict and RNG setters raise RuntimeError, the agents' own checks ValueError).
+_RESTORE_ERRORS = (KeyError, IndexError, TypeError, ValueError, RuntimeError)
 
 
 def _check_algo(name: str) -> None:
@@ -99,8 +106,7 @@ def make_config(name: str, preset: str = DEFAULT_PRESET, seed: int = 0, **overri
     from agents.config import resolve_config
 
     cls = agent_class(name)
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
+    presets.get(preset)  # an unknown preset is named before the overrides are looked at
     if "seed" in overrides:
         raise ValueError("pass seed as make(..., seed=...), not as an override")
     if name in _VARIANTS:
@@ -108,7 +114,7 @@ def make_config(name: str, preset: str = DEFAULT_PRESET, seed: int = 0, **overri
         overrides = {**overrides, key: overrides.get(key, "auto")}
         if not overrides[key]:
             raise ValueError(f"{name} needs a group: give {key}=<group> or leave it out for 'auto'")
-    config = resolve_config(cls.config_class, cls.PRESETS, preset, {**overrides, "seed": seed})
+    config = resolve_config(cls.config_class, preset, {**overrides, "seed": seed})
     config.validate()
     return config
 
@@ -146,7 +152,9 @@ def load(path: str | Path, env: gym.Env | None = None, device: str | None = None
         return cls._from_checkpoint(ckpt, env)
     except CheckpointError:
         raise
-    except Exception as e:  # entries of the right kinds that do not fit together (or the env)
+    # Entries of the right kinds that do not fit together (or the env): what restoring them raises. Any
+    # other exception (escnn not installed, a bug) is not about the file and goes through as it is.
+    except _RESTORE_ERRORS as e:
         what = " ".join(str(e).split())[:300]
         raise CheckpointError(f"{path}: cannot restore the {algo} agent from it ({type(e).__name__}: "
                               f"{what})") from e

@@ -1,7 +1,8 @@
-"""Config helpers shared by every agent: presets as override dicts, overrides by field name, string coercion.
+"""Config helpers shared by every agent: the one resolver (defaults, preset, overrides), string coercion.
 
-An agent's configuration is one dataclass whose defaults are the published hyperparameters. A preset is a
-dict of overrides on top of those defaults; user overrides come last. The command line passes every value
+An agent's configuration is one dataclass whose defaults are the published hyperparameters. A preset's
+record (:mod:`agents.presets`) holds overrides on top of those defaults for the config's family
+(``PRESET_FAMILY``); user overrides come last. The command line passes every value
 as a string (``--set key=value``), so values are coerced to the field's declared type.
 """
 
@@ -12,7 +13,9 @@ import dataclasses
 import types
 import typing
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
+
+from agents import presets
 
 C = TypeVar("C")
 
@@ -26,6 +29,8 @@ class RunConfig:
 
     Threads and other process-wide CPU settings are not part of an agent's config: see ``agents.runtime``.
     """
+
+    PRESET_FAMILY: ClassVar[str] = ""  # whose overrides of a preset's record this config takes (agents.presets)
 
     preset: str = "paper"  # the preset the config was resolved from (the dataclass defaults are paper's)
     seed: int = 0  # seeds the networks' initialization and every random stream of the agent
@@ -123,23 +128,18 @@ def check_names(config_cls: type, names: Any, what: str = "override") -> None:
         )
 
 
-def resolve_config(
-    config_cls: type[C],
-    presets: Mapping[str, Mapping[str, Any]],
-    preset: str,
-    overrides: Mapping[str, Any] | None = None,
-) -> C:
-    """Build ``config_cls`` from its defaults, then preset ``preset``, then ``overrides`` (coerced).
+def resolve_config(config_cls: type[C], preset: str, overrides: Mapping[str, Any] | None = None) -> C:
+    """Build ``config_cls`` from its defaults, then preset ``preset``'s overrides for its ``PRESET_FAMILY``,
+    then ``overrides`` (coerced). A new config: nothing the caller passed is changed.
 
     The resolved config records the preset name in its ``preset`` field.
     """
-    if preset not in presets:
-        raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(presets)}")
+    preset_overrides = presets.get(preset).overrides(config_cls.PRESET_FAMILY)
     overrides = dict(overrides or {})
     check_names(config_cls, overrides)
     hints = _field_types(config_cls)
     values: dict[str, Any] = {}
-    for source in (presets[preset], overrides):
+    for source in (preset_overrides, overrides):
         for k, v in source.items():
             values[k] = coerce(v, hints[k], k)
     values["preset"] = preset

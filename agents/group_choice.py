@@ -36,10 +36,9 @@ def resolve_group(symmetry: Any, name: str,
     Raises ValueError listing ``symmetry.available_groups()`` for an unknown name.
     """
     if name == "auto":
-        for cand in (_AUTO_2D if symmetry.dim == 2 else _AUTO_3D):
-            if symmetry.is_exact(cand):
-                return cand
-        return "D4" if symmetry.dim == 2 else "O"
+        candidates = _AUTO_2D if symmetry.dim == 2 else _AUTO_3D
+        # The first exact candidate; where none is exact, D4 or O, with the inexact-group warning below.
+        name = next((c for c in candidates if symmetry.is_exact(c)), "D4" if symmetry.dim == 2 else "O")
     try:
         symmetry.group(name)
     except ValueError:

@@ -33,6 +33,8 @@ _BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "do
 class SACConfig(RunConfig):
     """SB3 SAC's hyperparameters (defaults: SB3's own); every field can be overridden by name."""
 
+    PRESET_FAMILY: ClassVar[str] = "sac"  # its presets: agents.presets' "sac" overrides
+
     action_repeat: int = 1  # SAC acts every environment step (recorded; only 1 is supported)
     learning_rate: float = 3e-4  # Adam learning rate of actor, critics and entropy coefficient
     buffer_size: int = 1_000_000  # transitions the replay buffer holds
@@ -81,14 +83,6 @@ class SACConfig(RunConfig):
             return float(v)
         except ValueError:
             raise ValueError(f"{name} must be 'auto', 'auto_<init>' or a number, got {v!r}") from None
-
-
-SAC_PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {},
-    "cpu": {"net_arch": "128,128", "batch_size": 128},
-    "demo": {"net_arch": "128,128", "batch_size": 128},  # presets are shared by name: as cpu
-    "smoke": {"net_arch": "32,32", "batch_size": 32, "learning_starts": 50, "buffer_size": 20_000},
-}
 
 
 def _find_wrapper(env: gym.Env, cls: type) -> gym.Env | None:
@@ -159,7 +153,6 @@ class SAC:
     """SB3 SAC with ``learn`` / ``act`` / ``evaluate`` / ``save`` / ``agents.load``."""
 
     config_class: ClassVar[type] = SACConfig
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = SAC_PRESETS
     CHECKPOINT_FORMAT: ClassVar[int] = CHECKPOINT_FORMAT
     # The entries of a checkpoint (see ``save``) and their types, checked before any of them is used.
     CHECKPOINT_ENTRIES: ClassVar[dict[str, Any]] = {
@@ -173,7 +166,7 @@ class SAC:
         if not isinstance(config, SACConfig):
             raise ValueError(f"config must be a SACConfig, got {type(config).__name__}")
         config.validate()
-        self.config = config
+        self.config = dataclasses.replace(config)  # the agent's own: resolving "auto" never changes the caller's
         self.obs_dim, self.act_dim = trainer.check_spaces(env)
         self._max_episode_steps = trainer.max_episode_steps(env)
         self._env_entry = checkpoint.env_entry(env)  # how agents.load(path) makes this env again
@@ -199,8 +192,8 @@ class SAC:
             policy_kwargs={"net_arch": c.hidden_sizes()}, seed=c.seed, device=c.device, verbose=0,
             **self._replay_buffer_args(env),
         )
-        if c.augment:
-            c.augment = model.replay_buffer.group  # as the buffer resolved it ("auto" -> a name)
+        if c.augment:  # as the buffer resolved it ("auto" -> a name)
+            self.config = dataclasses.replace(c, augment=model.replay_buffer.group)
         return model
 
     def _replay_buffer_args(self, env: gym.Env) -> dict[str, Any]:

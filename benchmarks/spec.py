@@ -28,10 +28,6 @@ logger = logging.getLogger(__name__)
 
 # Keys with their own flag; --set must not shadow them (the run id and the agent's seed would disagree).
 RESERVED_KEYS = ("group", "augment", "seed", "preset")
-# Default training length and eval protocol per preset (overridable by --steps/--eval-every/--eval-episodes).
-DEFAULT_STEPS = {"paper": 500_000, "cpu": 100_000, "demo": 12_000, "smoke": 2_000}
-DEFAULT_EVAL_EPISODES = {"paper": 10, "cpu": 5, "demo": 2, "smoke": 1}
-DEFAULT_N_EVALS = 10
 
 
 class SpecError(ValueError):
@@ -101,6 +97,17 @@ def algo_names() -> tuple[str, ...]:
 def preset_names() -> tuple[str, ...]:
     """Presets known to ``agents.make``."""
     return tuple(_agents().PRESETS)
+
+
+def preset_record(name: str) -> Any:
+    """The record of preset ``name`` (:mod:`agents.presets`): a run's default steps, eval cadence and
+    episodes come from it (``--steps``, ``--eval-every``, ``--eval-episodes`` override them)."""
+    from agents import presets
+
+    try:
+        return presets.get(name)
+    except ValueError as e:
+        raise SpecError(str(e)) from None
 
 
 def group_field(algo: str) -> str | None:
@@ -299,7 +306,7 @@ def _round_to_action_repeat(every: int, algos: Sequence[AlgoSpec], typed: Mappin
     rounded = -(-every // unit) * unit
     if rounded != every:
         which = ", ".join(f"{k} {v}" for k, v in repeats.items() if v > 1)
-        what = f"--eval-every {every:,}" if given else f"the default eval interval (steps/10 = {every:,})"
+        what = f"--eval-every {every:,}" if given else f"the preset's default eval interval ({every:,})"
         logger.warning("note: %s is not a multiple of the action repeat (%s): evaluating every %s env steps",
                        what, which, f"{rounded:,}")
     return rounded
@@ -344,23 +351,21 @@ def build_sweep(algos: str, envs: str, n_seeds: int | None = None, seed_list: st
     """Validate every input and return the sweep's runs (cross product algo x env x seed); ``preset`` None
     is ``agents.DEFAULT_PRESET``."""
     preset = _agents().DEFAULT_PRESET if preset is None else preset
-    presets = preset_names()
-    if preset not in presets:
-        raise SpecError(f"unknown preset {preset!r}; allowed: {', '.join(presets)}")
+    record = preset_record(preset)
     algo_specs = parse_algos(algos)
     env_list = parse_envs(envs)
     seeds = parse_seeds(n_seeds, seed_list)
     check_groups(algo_specs, env_list)
     raw = parse_set_items(sets)
     typed = type_overrides(algo_specs, raw, preset)
-    n_steps = DEFAULT_STEPS.get(preset, 100_000) if steps is None else steps
+    n_steps = record.steps if steps is None else steps
     if n_steps < 1:
         raise SpecError(f"--steps must be >= 1, got {n_steps}")
-    every = -(-n_steps // DEFAULT_N_EVALS) if eval_every is None else eval_every
+    every = record.eval_every(n_steps) if eval_every is None else eval_every
     if every < 1:
         raise SpecError(f"--eval-every must be >= 1, got {every}")
     every = _round_to_action_repeat(every, algo_specs, typed, preset, given=eval_every is not None)
-    n_eps = DEFAULT_EVAL_EPISODES.get(preset, 5) if eval_episodes is None else eval_episodes
+    n_eps = record.eval_episodes if eval_episodes is None else eval_episodes
     if n_eps < 1:
         raise SpecError(f"--eval-episodes must be >= 1, got {n_eps}")
     if threads < 1:

@@ -19,6 +19,7 @@ are logged at INFO (logger ``agents.equivariant.agent``) when the agent is built
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import logging
 import math
@@ -34,7 +35,7 @@ from agents.group_choice import require_symmetry, resolve_group
 from agents.params import count_params
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC
-from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+from agents.tdmpc.config import TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, build_components
 
 from . import irreps
@@ -49,7 +50,7 @@ from .networks import (
     match_hidden_fields,
 )
 
-__all__ = ["EqTDMPC", "EqTDMPCConfig", "EQ_PRESETS", "resolve_group"]
+__all__ = ["EqTDMPC", "EqTDMPCConfig", "resolve_group"]
 
 logger = logging.getLogger(__name__)
 
@@ -99,10 +100,6 @@ class EqTDMPCConfig(TDMPCConfig):
             raise ValueError(f"group must be a group name or 'auto', got {self.group!r}")
 
 
-#: Same presets as TD-MPC (the equivariance options keep their defaults).
-EQ_PRESETS: dict[str, dict[str, Any]] = {k: dict(v) for k, v in TDMPC_PRESETS.items()}
-
-
 def fourier_supports(symmetry: Any, name: str) -> bool:
     """Whether the fourier backend handles the finite group ``name`` of ``symmetry`` (only real-type irreps).
 
@@ -126,7 +123,6 @@ class EqTDMPC(TDMPC):
     """TD-MPC with G-equivariant components (``agents.make("eq-tdmpc", env, group="D4")``)."""
 
     config_class: ClassVar[type] = EqTDMPCConfig
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = EQ_PRESETS
 
     def __init__(self, env: Any, config: EqTDMPCConfig) -> None:
         """Build the agent for ``env`` (which must expose ``env.unwrapped.symmetry``); logs the per-component
@@ -143,7 +139,7 @@ class EqTDMPC(TDMPC):
         from agents.config import resolve_config
         from agents.trainer import check_spaces
 
-        config = resolve_config(cls.config_class, cls.PRESETS, preset, overrides)
+        config = resolve_config(cls.config_class, preset, overrides)
         config.validate()
         agent = cls.__new__(cls)  # only what component_plan reads; no networks, buffers or optimizers
         agent.config, agent._eq = config, None
@@ -160,9 +156,9 @@ class EqTDMPC(TDMPC):
         c = self.config
         sym = require_symmetry(self.symmetry, self.obs_dim, self.act_dim, "eq-tdmpc")
         name = resolve_group(sym, c.group)
-        c.group = name  # record the resolved group with the run
-        if c.backend == "auto":
-            c.backend = "fourier" if fourier_supports(sym, name) else "escnn"  # record the resolved backend too
+        backend = c.backend if c.backend != "auto" else "fourier" if fourier_supports(sym, name) else "escnn"
+        # The resolved group and backend are recorded in the agent's config (and so with the run).
+        self.config = c = dataclasses.replace(c, group=name, backend=backend)
         if c.backend == "fourier":  # numpy-built group and field representations
             G, obs_type, act_type = irreps.from_symmetry(sym, name)
             elements = list(G.elements)  # element indices, the identity first
@@ -190,7 +186,7 @@ class EqTDMPC(TDMPC):
         """The group and representations the agent is built on (escnn's or numpy's, per backend)."""
         return self._setup_equivariance()["spaces"]
 
-    def group_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def representation_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rho_obs, rho_act, rho_latent) of every element of G (identity first): (|G|, n, n) each."""
         eq = self._setup_equivariance()
         sp = eq["spaces"]

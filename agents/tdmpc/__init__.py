@@ -2,8 +2,8 @@
 
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry, FieldGeometry
 from agents.tdmpc.agent import TDMPC
-from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+from agents.tdmpc.config import TDMPCConfig
 from agents.tdmpc.planner import PlanNoise, PlanResult, plan
 
-__all__ = ["TDMPC", "TDMPCConfig", "TDMPC_PRESETS", "ActionGeometry", "BoxGeometry", "FieldGeometry",
+__all__ = ["TDMPC", "TDMPCConfig", "ActionGeometry", "BoxGeometry", "FieldGeometry",
            "PlanNoise", "PlanResult", "plan"]

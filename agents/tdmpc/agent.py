@@ -38,12 +38,12 @@ from agents.params import param_counts
 from agents.tdmpc.action_space import ActionGeometry, BoxGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
 from agents.tdmpc.compiled import CompiledFn
-from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+from agents.tdmpc.config import TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, TOLD, build_components
 from agents.tdmpc.planner import PlanNoise, estimate_value, linear_schedule, num_pi_trajs, plan
 
 CHECKPOINT_FORMAT = 1
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class TDMPC:
@@ -51,7 +51,6 @@ class TDMPC:
     loop is ``self.trainer`` (:class:`agents.trainer.Trainer`), driven through the ``Learner`` hooks below."""
 
     config_class: ClassVar[type] = TDMPCConfig
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = TDMPC_PRESETS
     CHECKPOINT_FORMAT: ClassVar[int] = CHECKPOINT_FORMAT
     # The entries of a checkpoint (see ``_state``) and their types, checked before any of them is used.
     CHECKPOINT_ENTRIES: ClassVar[dict[str, Any]] = {
@@ -66,7 +65,7 @@ class TDMPC:
         if not isinstance(config, self.config_class):
             raise ValueError(f"config must be a {self.config_class.__name__}, got {type(config).__name__}")
         config.validate()
-        self.config = config
+        self.config = dataclasses.replace(config)  # the agent's own: resolving "auto" never changes the caller's
         self.device = torch.device(config.device)
         self.obs_dim, self.act_dim = trainer.check_spaces(env)
         self.env_spec_id = getattr(getattr(env, "spec", None), "id", None)
@@ -109,14 +108,15 @@ class TDMPC:
     def _augmentation(self) -> Any:
         """The group matrices replay sequences are augmented with (``config.augment``), or None.
 
-        Resolves the group (``"auto"``, the inexact-group warning) and records the resolved name.
+        Resolves the group (``"auto"``, the inexact-group warning) and records the resolved name in the
+        agent's config.
         """
         c = self.config
         if not c.augment:
             return None
         sym = require_symmetry(self.symmetry, self.obs_dim, self.act_dim, f"augment={c.augment!r}")
-        c.augment = resolve_group(sym, c.augment, consequence=AUGMENT_CONSEQUENCE)
-        return sym.group_matrices(c.augment)
+        self.config = dataclasses.replace(c, augment=resolve_group(sym, c.augment, consequence=AUGMENT_CONSEQUENCE))
+        return sym.group_matrices(self.config.augment)
 
     # ----------------------------------------------------------------- seams for the equivariant agent
     def _build_components(self) -> dict[str, nn.Module]:
@@ -141,7 +141,7 @@ class TDMPC:
         """Route the hot paths through torch.compile (see agents/tdmpc/compiled.py), or log why not."""
         reason = self._compile_unsupported()
         if reason:
-            log.warning("compile=True: %s; running eager", reason)
+            logger.warning("compile=True: %s; running eager", reason)
             return
         c = self.config
         self.compiled = {

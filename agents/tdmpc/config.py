@@ -8,7 +8,7 @@ action held for ``action_repeat`` environment steps); everything reported (``age
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import ClassVar
 
 from agents.config import RunConfig
 
@@ -27,6 +27,8 @@ class TDMPCConfig(RunConfig):
     leave it off for short ones, tests and debugging. With the escnn backend eq-tdmpc stays eager (escnn's
     modules do not trace without graph breaks) and logs that.
     """
+
+    PRESET_FAMILY: ClassVar[str] = "tdmpc"  # its presets: agents.presets' "tdmpc" overrides
 
     # environment interaction
     action_repeat: int = 4  # env steps each planned action is held for (one agent step)
@@ -102,53 +104,3 @@ class TDMPCConfig(RunConfig):
             reason = compile_support()
             if reason:
                 raise ValueError(reason)
-
-
-#: Presets as overrides of the published defaults.
-TDMPC_PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {},
-    # Sized so that one agent step (plan + one update) stays near 50 ms on 2 CPU cores with one torch
-    # thread (benchmarks/speed/agent_step.py measures it; threads are the process's: agents.runtime).
-    "cpu": {
-        "enc_dim": 128,
-        "mlp_dim": 128,
-        "num_samples": 256,
-        "num_elites": 32,
-        "iterations": 4,
-        "batch_size": 128,
-    },
-    # `make demo`: learns GMDP/Reacher-easy-v0 within 15k env steps, in minutes on 2 cores. Small
-    # networks (64 wide: at 32, tdmpc had not learned one of the two demo seeds by 18k); 6k env steps of
-    # random actions (they reach the target for each of the 8 seeds checked; on the point masses most
-    # seeds never do), then 1,500 updates on them at once; the horizon and noise schedules run over the
-    # first 10k env steps.
-    "demo": {
-        "enc_dim": 64,
-        "mlp_dim": 64,
-        "latent_dim": 16,
-        "num_samples": 64,
-        "num_elites": 8,
-        "iterations": 3,
-        "batch_size": 64,
-        "seed_steps": 1500,
-        "seed_updates": 1500,
-        "std_schedule_steps": 2500,
-        "horizon_schedule_steps": 2500,
-        "max_buffer_size": 100_000,
-    },
-    # Tiny: tests and smoke sweeps (a 2000-env-step run takes seconds).
-    "smoke": {
-        "enc_dim": 32,
-        "mlp_dim": 32,
-        "latent_dim": 16,
-        "num_samples": 32,
-        "num_elites": 8,
-        "iterations": 2,
-        "batch_size": 32,
-        "seed_steps": 100,
-        "seed_updates": 20,
-        "std_schedule_steps": 500,
-        "horizon_schedule_steps": 500,
-        "max_buffer_size": 100_000,
-    },
-}

@@ -213,9 +213,9 @@ def test_escnn_backend_runs_eager_and_says_so(caplog) -> None:
 
 def test_compile_flag_from_strings() -> None:
     from agents.config import resolve_config
-    from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+    from agents.tdmpc.config import TDMPCConfig
 
-    assert resolve_config(TDMPCConfig, TDMPC_PRESETS, "smoke", {"compile": "true"}).compile is True
-    assert resolve_config(TDMPCConfig, TDMPC_PRESETS, "smoke", {}).compile is False
+    assert resolve_config(TDMPCConfig, "smoke", {"compile": "true"}).compile is True
+    assert resolve_config(TDMPCConfig, "smoke", {}).compile is False
     with pytest.raises(ValueError, match="compile: expected a bool"):
-        resolve_config(TDMPCConfig, TDMPC_PRESETS, "smoke", {"compile": "maybe"})
+        resolve_config(TDMPCConfig, "smoke", {"compile": "maybe"})

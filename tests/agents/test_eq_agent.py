@@ -103,7 +103,7 @@ def test_planner_equivariant_every_element(tiny_agent):
     agent, obs = tiny_agent
     geometry = BoxGeometry if agent.signed_permutation else FieldGeometry
     assert type(agent.geometry) is geometry
-    rho_obs, rho_act, _ = agent.group_matrices()
+    rho_obs, rho_act, _ = agent.representation_matrices()
     prev = torch.randn(agent.config.horizon, agent.act_dim) * 0.3
     for seed, eval_mode, prev_mean in [(0, True, None), (1, False, prev)]:
         noise = _noise(agent, seed)
@@ -131,7 +131,7 @@ def test_planner_check_has_teeth(tiny_agent):
     invariant std there would fail.
     """
     agent, obs = tiny_agent
-    rho_obs, rho_act, _ = agent.group_matrices()
+    rho_obs, rho_act, _ = agent.representation_matrices()
     noise = _noise(agent, 0)
     ref = _plan(agent, obs, noise)
     k = next(i for i, m in enumerate(rho_act) if not np.allclose(m, np.eye(agent.act_dim)))  # acts on actions
@@ -148,7 +148,7 @@ def test_planner_check_has_teeth(tiny_agent):
 
 def test_policy_prior_equivariant_every_element(tiny_agent):
     agent, obs = tiny_agent
-    rho_obs, rho_act, rho_lat = agent.group_matrices()
+    rho_obs, rho_act, rho_lat = agent.representation_matrices()
     model = agent.model
     obs_b = torch.stack([obs, -0.5 * obs, obs.flip(0)])
     noise = torch.randn(3, agent.act_dim, generator=torch.Generator().manual_seed(5))
@@ -319,7 +319,7 @@ def test_g_augment_planner_equivariant(group, backend):
     order = {"C4": 4, "D4": 8}[group]
     assert T.shape == (order, 2, 2) and torch.equal(T[0], torch.eye(2))
     obs = torch.tensor([0.1, -0.2, 0.3, 0.05])
-    rho_obs, rho_act, _ = agent.group_matrices()
+    rho_obs, rho_act, _ = agent.representation_matrices()
     noise = _noise(agent, 2)
     ref = _plan(agent, obs, noise)
     for S, A in zip(rho_obs, rho_act):

@@ -33,8 +33,9 @@ def test_every_agent_satisfies_the_agent_protocol(algo, overrides) -> None:
 def test_names() -> None:
     assert agents.ALGOS == ("tdmpc", "eq-tdmpc", "sac", "tdmpc-aug", "sac-aug")
     assert agents.PRESETS == ("paper", "cpu", "demo", "smoke")
-    for algo in agents.ALGOS:  # presets are shared by name: every agent defines every one
-        assert tuple(agents.agent_class(algo).PRESETS) == agents.PRESETS, algo
+    for algo in agents.ALGOS:  # every agent's config resolves at every preset, from its family's record
+        for preset in agents.PRESETS:
+            assert agents.make_config(algo, preset).preset == preset, (algo, preset)
     fields = agents.config_fields("tdmpc")
     assert {"preset", "seed", "action_repeat", "horizon", "num_samples", "mlp_dim"} <= set(fields)
     assert "net_arch" in agents.config_fields("sac")
@@ -166,3 +167,33 @@ def test_a_checkpoint_whose_config_sets_threads_still_loads(tmp_path) -> None:
     assert not hasattr(agents.load(tmp_path / "old.pt", env).config, "num_threads")
     with pytest.raises(ValueError, match="unknown override 'num_threads'"):
         agents.make("tdmpc", env, preset="smoke", num_threads=1)  # threads: agents.runtime.configure
+
+
+@pytest.mark.parametrize("algo,unresolved", [("eq-tdmpc", {"group": "auto", "backend": "auto"}),
+                                             ("tdmpc-aug", {"augment": "auto"}), ("sac-aug", {"augment": "auto"})])
+def test_building_an_agent_leaves_the_callers_config_unchanged(algo, unresolved) -> None:
+    import dataclasses
+
+    config = agents.make_config(algo, "smoke")
+    before = dataclasses.asdict(config)
+    agent = agents.agent_class(algo)(gym.make(ENV), config)
+    assert dataclasses.asdict(config) == before and {k: getattr(config, k) for k in unresolved} == unresolved
+    resolved = {k: getattr(agent.config, k) for k in unresolved}
+    assert "auto" not in resolved.values() and agent.config is not config  # the agent records its own
+
+
+def test_load_lets_an_error_that_is_not_about_the_file_through(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "a.pt"
+    agents.make("tdmpc", gym.make(ENV), preset="smoke").save(path)
+    cls = agents.agent_class("tdmpc")
+
+    def broken(ckpt, env):
+        raise ImportError("a package the agent needs is missing")
+
+    monkeypatch.setattr(cls, "_from_checkpoint", classmethod(lambda c, ckpt, env: broken(ckpt, env)))
+    with pytest.raises(ImportError, match="a package the agent needs is missing"):
+        agents.load(path, gym.make(ENV))
+    # Control: an error of restoring the entries is reported as the file's, in one line.
+    monkeypatch.setattr(cls, "_from_checkpoint", classmethod(lambda c, ckpt, env: {}["model"]))
+    with pytest.raises(CheckpointError, match="cannot restore the tdmpc agent from it .KeyError: 'model'."):
+        agents.load(path, gym.make(ENV))

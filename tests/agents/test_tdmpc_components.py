@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from agents import presets
 from agents.config import coerce, config_from_dict, resolve_config
 from agents.tdmpc.action_space import BoxGeometry, FieldGeometry
 from agents.tdmpc.buffer import EpisodeReplayBuffer
-from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
+from agents.tdmpc.config import TDMPCConfig
 from agents.tdmpc.planner import linear_schedule
 
 
@@ -40,25 +41,25 @@ def test_coerce_strings_from_cli() -> None:
 
 
 def test_resolve_config_applies_preset_then_overrides() -> None:
-    cfg = resolve_config(TDMPCConfig, TDMPC_PRESETS, "cpu", {"batch_size": "64", "lr": "3e-4"})
+    cfg = resolve_config(TDMPCConfig, "cpu", {"batch_size": "64", "lr": "3e-4"})
     assert cfg.preset == "cpu" and cfg.batch_size == 64 and cfg.lr == pytest.approx(3e-4)
-    assert cfg.mlp_dim == TDMPC_PRESETS["cpu"]["mlp_dim"]  # from the preset
-    assert resolve_config(TDMPCConfig, TDMPC_PRESETS, "paper", {}).mlp_dim == 512  # published default
+    assert cfg.mlp_dim == presets.get("cpu").overrides("tdmpc")["mlp_dim"]  # from the preset
+    assert resolve_config(TDMPCConfig, "paper", {}).mlp_dim == 512  # published default
 
 
 def test_resolve_config_errors_name_the_problem() -> None:
     with pytest.raises(ValueError, match="unknown override 'batchsize'.*valid names: .*batch_size"):
-        resolve_config(TDMPCConfig, TDMPC_PRESETS, "cpu", {"batchsize": 3})
+        resolve_config(TDMPCConfig, "cpu", {"batchsize": 3})
     with pytest.raises(ValueError, match="unknown preset 'fast'; allowed: paper, cpu, demo, smoke"):
-        resolve_config(TDMPCConfig, TDMPC_PRESETS, "fast", {})
+        resolve_config(TDMPCConfig, "fast", {})
     with pytest.raises(ValueError, match="horizon must be >= 1"):
-        resolve_config(TDMPCConfig, TDMPC_PRESETS, "cpu", {"horizon": 0}).validate()
+        resolve_config(TDMPCConfig, "cpu", {"horizon": 0}).validate()
 
 
 def test_config_round_trip_through_dict() -> None:
     import dataclasses
 
-    cfg = resolve_config(TDMPCConfig, TDMPC_PRESETS, "smoke", {"tau": 0.02})
+    cfg = resolve_config(TDMPCConfig, "smoke", {"tau": 0.02})
     assert config_from_dict(TDMPCConfig, dataclasses.asdict(cfg)) == cfg
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from agents import presets
 from benchmarks import spec
 from benchmarks.cli import main
 
@@ -99,7 +100,8 @@ def test_set_rule_applies_to_algos_that_have_the_key() -> None:
 def test_defaults_and_seed_list() -> None:
     runs = spec.build_sweep("tdmpc", ENV3D, None, "3,7", "smoke")
     assert [r.seed for r in runs] == [3, 7]
-    assert runs[0].steps == spec.DEFAULT_STEPS["smoke"] and runs[0].eval_every == runs[0].steps // 10
+    smoke = presets.get("smoke")
+    assert (runs[0].steps, runs[0].eval_every, runs[0].eval_episodes) == (smoke.steps, smoke.steps // 10, 1)
     # The one default preset: agents.make's, the CLI's and build_sweep's.
     import agents
     from benchmarks.cli import build_parser
@@ -225,3 +227,21 @@ def test_plot_envs_names_an_unknown_or_empty_selection(tmp_path: Path, capsys: p
         assert main(["plot", str(tmp_path), "--out", str(tmp_path / "plots"), "--envs", envs]) == 2
         assert capsys.readouterr().err.strip() == f"gmdp-bench: error: {message}"
     assert not (tmp_path / "plots").exists()
+
+
+def test_make_demo_trains_what_gmdp_bench_trains_at_preset_demo() -> None:
+    """``make demo``'s sweep, as make would run it, equals ``gmdp-bench run --preset demo`` without --steps."""
+    from benchmarks.cli import build_parser
+
+    dry = subprocess.run(["make", "-n", "demo", "DEMO_OUT=x"], cwd=ROOT, capture_output=True, text=True, check=True)
+    (line,) = [ln for ln in dry.stdout.splitlines() if "gmdp-bench run" in ln]
+    words = line.split()
+    start = next(i for i, w in enumerate(words) if w.endswith("/gmdp-bench")) + 1
+    args = build_parser().parse_args(words[start:])
+    assert (args.steps, args.eval_every, args.eval_episodes) == (None, None, None)  # the preset's, not flags
+    made = spec.build_sweep(args.algos, args.envs, args.seeds, args.seed_list, args.preset, args.steps,
+                            args.eval_every, args.eval_episodes, args.sets, args.threads, args.probe_states)
+    plain = spec.build_sweep(args.algos, args.envs, args.seeds, preset="demo", sets=args.sets)
+    demo = presets.get("demo")
+    assert made == plain and {(r.steps, r.eval_every, r.eval_episodes) for r in made} == {
+        (demo.steps, demo.eval_every(), demo.eval_episodes)}
