@@ -32,6 +32,10 @@ from agents.group_choice import AUGMENT_CONSEQUENCE, require_symmetry, resolve_g
 
 __all__ = ["AugmentedReplayBuffer"]
 
+#: SB3's protected hooks this buffer overrides or calls: the sampling hook its subclasses override (as SB3's
+#: own HerReplayBuffer does) and the normalization it applies. pyproject pins SB3 to the tested range;
+#: tests/agents/test_pinned_internals.py fails naming any of them that changes.
+SB3_INTERNALS = ("ReplayBuffer._get_samples", "BaseBuffer._normalize_obs", "BaseBuffer._normalize_reward")
 # SB3 builds the buffer on the user's behalf: the inexact-group warning points past its frames.
 _SB3_DIR = os.path.dirname(os.path.abspath(stable_baselines3.__file__)) + os.sep
 

@@ -96,6 +96,9 @@ def _tainted_entries(pkl: bytes, unsafe: set[str]) -> list[tuple[str, str]]:
     """(entry path, global) for each dict entry of the pickle ``pkl`` that is built from a GLOBAL in
     ``unsafe`` (the deepest dict entry that holds it).
 
+    Ours because torch's public ``get_unsafe_globals_in_checkpoint`` names the globals but not the entry,
+    and its unpickler takes no stand-in for a blocked module's global (``posix.system``) to find it with.
+
     Reads the opcodes with :mod:`pickletools` and only tracks which stack value came from what: nothing is
     imported, called or constructed.
     """

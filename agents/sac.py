@@ -25,6 +25,11 @@ from agents.config import RunConfig, config_from_dict
 from agents.params import param_counts
 
 CHECKPOINT_FORMAT = 2  # 1: SB3's model zip and replay-buffer pickle (refused: reading them runs pickle)
+#: The private attributes of stable-baselines3's SAC and of Gymnasium's TimeLimit that this adapter sets to
+#: continue a saved or moved episode exactly: neither library offers a public way. pyproject pins both to
+#: the tested range; tests/agents/test_pinned_internals.py fails naming any of them that changes.
+SB3_INTERNALS = ("_last_obs", "_n_updates", "_episode_num")
+GYMNASIUM_INTERNALS = ("TimeLimit._elapsed_steps",)
 # The arrays of SB3's ReplayBuffer (and of its subclasses); the first len(buffer) rows are saved.
 _BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
@@ -328,7 +333,7 @@ class SAC:
         from stable_baselines3.common.save_util import recursive_getattr
 
         m = self.model
-        _, variables = m._get_torch_save_params()  # SB3's split: state dicts, and bare tensors (log_ent_coef)
+        variables = self._entropy_tensors()
         checkpoint.write({
             "algo": agents.algo_name(type(self)), "format": CHECKPOINT_FORMAT,
             "config": dataclasses.asdict(self.config),
@@ -342,6 +347,11 @@ class SAC:
             "env": self._env_entry,
         }, path)
 
+    def _entropy_tensors(self) -> tuple[str, ...]:
+        """The model's entropy-coefficient tensor, which no state dict holds: ``log_ent_coef`` when it is
+        learned (``ent_coef="auto..."``), else the fixed ``ent_coef_tensor`` (SB3 SAC's public attributes)."""
+        return ("log_ent_coef",) if self.model.ent_coef_optimizer is not None else ("ent_coef_tensor",)
+
     @classmethod
     def _from_checkpoint(cls, ckpt: dict[str, Any], env: gym.Env) -> SAC:
         """Rebuild an agent from a checkpoint dict whose layout ``agents.load`` has checked: a new SB3 model
@@ -350,7 +360,7 @@ class SAC:
 
         agent = cls(env, config_from_dict(SACConfig, ckpt["config"]))
         m = agent.model
-        names, variables = m._get_torch_save_params()
+        names, variables = list(m.get_parameters()), agent._entropy_tensors()
         _check_names("sb3_state_dicts", ckpt["sb3_state_dicts"], names)
         _check_names("sb3_tensors", ckpt["sb3_tensors"], variables)
         m.set_parameters(ckpt["sb3_state_dicts"], exact_match=True, device=m.device)

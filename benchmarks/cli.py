@@ -22,7 +22,9 @@ import threading
 from pathlib import Path
 from typing import Iterator, Sequence
 
-from benchmarks.spec import DEFAULT_EVAL_EPISODES, DEFAULT_STEPS, SpecError
+from agents.presets import PRESETS, Preset
+from benchmarks.spec import SpecError
+from benchmarks.store import StoreMismatch
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -62,6 +64,12 @@ def _steps(text: str) -> int:
     return int(f)
 
 
+def _preset_defaults(record: Preset) -> str:
+    """A preset's run defaults in words: ``15,000 steps, 5 evaluations (every 3,000) of 2 episodes``."""
+    return (f"{record.steps:,} steps, {record.evals} evaluations (every {record.eval_every():,}) "
+            f"of {record.eval_episodes} episode{'s' if record.eval_episodes != 1 else ''}")
+
+
 def _add_bootstrap_args(parser: argparse.ArgumentParser) -> None:
     """The rliable bootstrap options shared by `plot` and `report`."""
     parser.add_argument("--reps", type=_positive_int, default=2000, help="bootstrap replications (default 2000)")
@@ -90,11 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
                               "the key;\nan unknown key for all selected algorithms is an error. Values are "
                               "typed by the\nagent's config (non-numeric for a number is an error). "
                               "Use --algos eq-tdmpc:O (or tdmpc-aug:O) for\nthe group, --seeds for the seed, "
-                              "--preset for the preset.\n\nDefaults per preset: steps "
-                              + ", ".join(f"{k} {v:,}" for k, v in DEFAULT_STEPS.items())
-                              + "; eval episodes "
-                              + ", ".join(f"{k} {v}" for k, v in DEFAULT_EVAL_EPISODES.items())
-                              + "; eval every steps/10.")
+                              "--preset for the preset.\n\nDefaults per preset (agents.presets): "
+                              + "; ".join(f"{p.name}: {_preset_defaults(p)}" for p in PRESETS.values()) + ".")
     r.add_argument("--algos", required=True,
                    help="comma list; a group per eq or aug algorithm as NAME:GROUP, e.g. "
                         "eq-tdmpc:O,tdmpc-aug:O,sac-aug:O,tdmpc")
@@ -102,13 +107,14 @@ def build_parser() -> argparse.ArgumentParser:
     seeds = r.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=_positive_int, help="seeds 0..N-1 (default 1)")
     seeds.add_argument("--seed-list", help="explicit seeds, e.g. 0,3,7")
-    r.add_argument("--steps", type=_steps, help="environment steps per run (counting action repeat)")
+    r.add_argument("--steps", type=_steps,
+                   help="environment steps per run (counting action repeat; default: the preset's)")
     r.add_argument("--preset", default=agents.DEFAULT_PRESET,
                    help=f"agent preset: {', '.join(agents.PRESETS)} (default {agents.DEFAULT_PRESET})")
     r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="config override (repeatable); see the rule below")
-    r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default steps/10)")
-    r.add_argument("--eval-episodes", type=_positive_int, help="episodes per evaluation")
+    r.add_argument("--eval-every", type=_steps, help="env steps between evaluations (default: steps / the preset's number of evaluations)")
+    r.add_argument("--eval-episodes", type=_positive_int, help="episodes per evaluation (default: the preset's)")
     r.add_argument("--probe-states", type=_non_negative_int, default=4, metavar="N",
                    help="states of each evaluation at which the policy's equivariance gap is measured "
                         "(default 4; 0: no probe)")
@@ -172,33 +178,9 @@ def cmd_list() -> int:
         print(f"  {a}{takes}")
     print("Presets:")
     for pr in spec.preset_names():
-        print(f"  {pr}  (default steps {spec.DEFAULT_STEPS.get(pr, '?'):,})")
+        record = spec.preset_record(pr)
+        print(f"  {pr:6s} {record.about} ({_preset_defaults(record)})")
     return EXIT_OK
-
-
-def _check_existing(specs: list, out: Path) -> dict[str, str]:
-    """An existing run keeps its eval protocol: a sweep asking for another one is refused up front.
-
-    Returns the runs whose folders cannot be read (run id -> the one-line reason): they are left alone.
-    """
-    from benchmarks.store import DamagedRun, RunFiles
-
-    damaged: dict[str, str] = {}
-    for sp in specs:
-        files = RunFiles(out / sp.run_id)
-        try:
-            files.check()
-        except DamagedRun as e:
-            damaged[sp.run_id] = str(e)
-            continue
-        meta = files.read_meta()
-        if not meta:
-            continue
-        for key in ("eval_every", "eval_episodes", "probe_states"):
-            if meta.get(key) is not None and meta[key] != getattr(sp, key):
-                raise SpecError(f"run {sp.run_id} in {out} was started with {key.replace('_', '-')} "
-                                f"{meta[key]}, not {getattr(sp, key)}; use another --out or the same value")
-    return damaged
 
 
 @contextlib.contextmanager
@@ -224,6 +206,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     from tqdm.contrib.logging import logging_redirect_tqdm
 
     from benchmarks.launchers import run_sweep
+    from benchmarks.store import check_existing
 
     try:
         out = spec.check_out_dir(a.out)
@@ -232,8 +215,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         threads = a.threads
         specs = spec.build_sweep(a.algos, a.envs, a.seeds, a.seed_list, a.preset, a.steps, a.eval_every,
                                  a.eval_episodes, a.sets, threads, a.probe_states)
-        damaged = _check_existing(specs, out)
-    except SpecError as e:
+        damaged = check_existing(specs, out)
+    except (SpecError, StoreMismatch) as e:
         return _fail(str(e))
     show = sys.stderr.isatty() if a.progress == "auto" else a.progress == "always"
     # With bars on screen, log lines are written above them instead of through them.
@@ -260,20 +243,13 @@ def cmd_run(a: argparse.Namespace) -> int:
     return EXIT_FAILED if bad else EXIT_OK
 
 
-def _existing_dir(path: str) -> Path:
-    p = Path(path)
-    if not p.is_dir():
-        raise SpecError(f"no results directory {path!r}")
-    return p
-
-
 def cmd_status(a: argparse.Namespace) -> int:
     """One line per run: state, steps, last eval, reason."""
-    from benchmarks.store import RunFiles, load_runs
+    from benchmarks.store import RunFiles, existing_store, load_runs
 
     try:
-        root = _existing_dir(a.dir)
-    except SpecError as e:
+        root = existing_store(a.dir)
+    except StoreMismatch as e:
         return _fail(str(e))
     runs = load_runs(root)
     if not len(runs):
@@ -305,9 +281,10 @@ def cmd_status(a: argparse.Namespace) -> int:
 def cmd_plot(a: argparse.Namespace) -> int:
     """Write the rliable figures."""
     from benchmarks.plots import make_plots
+    from benchmarks.store import existing_store
 
     try:
-        root = _existing_dir(a.dir)
+        root = existing_store(a.dir)
         out = Path(a.out) if a.out else root / "plots"
         envs = [e.strip() for e in a.envs.split(",") if e.strip()] if a.envs is not None else None
         if envs == []:
@@ -323,10 +300,10 @@ def cmd_plot(a: argparse.Namespace) -> int:
 def cmd_report(a: argparse.Namespace) -> int:
     """Print the markdown report and write it to a file."""
     from benchmarks.report import render
-    from benchmarks.store import atomic_write_text
+    from benchmarks.store import atomic_write_text, existing_store
 
     try:
-        root = _existing_dir(a.dir)
+        root = existing_store(a.dir)
         text = render(root, reps=a.reps, seed=a.seed)
     except (SpecError, ValueError) as e:
         return _fail(str(e).splitlines()[0])

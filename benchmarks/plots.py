@@ -1,20 +1,15 @@
 """rliable figures of a results store: aggregates, sample-efficiency curves, profiles, P(improvement).
 
-Scores are returns over the maximum return each env declares (GMDP tasks: return / 1000), or raw returns
-where an env declares none (:mod:`benchmarks.scores`; the axis labels say which). Aggregates over envs
-compare like with like: raw-return envs are left out of them when normalized ones are there. A run's score
-at an eval step is the mean over that step's eval episodes. rliable 1.2 ignores ``random_state``, so the
-global NumPy RNG is seeded right before every bootstrap call (and its state put back after it): a fixed
-``seed`` gives identical CIs. rliable draws no legends; we add them.
+The numbers are :mod:`benchmarks.stats`'s; this module draws them (the axis labels say whether scores are
+normalized or raw returns). rliable draws no legends; we add them.
 """
 
 from __future__ import annotations
 
 import os
 import warnings
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -22,10 +17,11 @@ import pandas as pd
 from agents.atomic import atomic_write
 from agents.caller import stacklevel_outside
 from benchmarks.scores import RAW
+from benchmarks.stats import (DEFAULT_REPS, aggregate_estimates, curve_estimates, elapsed_at_steps, final_scores,
+                              improvement_estimates, profile_estimates)
+from benchmarks.store import slug
 
 METRIC_NAMES = ("IQM", "Mean", "Median", "Optimality Gap")
-DEFAULT_REPS = 2000
-BASELINE_ALGO = "tdmpc"
 SCORE_LIMITS = (-0.02, 1.02)  # scores are return / 1000, in [0, 1]; a small margin keeps the ends visible
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep  # warnings point past it, at the caller
 
@@ -38,76 +34,6 @@ def _as_frame(data: pd.DataFrame | str | os.PathLike[str]) -> pd.DataFrame:
     return load(data)
 
 
-def per_run_scores(df: pd.DataFrame) -> pd.DataFrame:
-    """Mean score over the eval episodes of each (label, env, seed, env_step)."""
-    if not len(df):
-        return pd.DataFrame(columns=["label", "env", "seed", "env_step", "score"])
-    return (df.groupby(["label", "env", "seed", "env_step"], as_index=False)["score"].mean()
-            .sort_values(["label", "env", "seed", "env_step"], ignore_index=True))
-
-
-def _final_at(scores: pd.DataFrame) -> tuple[int, np.ndarray]:
-    """The final step of one (label, env) and its runs' scores there, ordered by seed.
-
-    The final step is the last eval step that all its runs reached, so partial runs do not compare later
-    steps with earlier ones.
-    """
-    step = int(scores.groupby("seed")["env_step"].max().min())
-    return step, scores[scores["env_step"] == step].sort_values("seed")["score"].to_numpy()
-
-
-def final_score_matrices(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str]]:
-    """Final scores per label as a (runs, tasks) matrix, and the task (env) order.
-
-    Tasks are the envs every label has runs on. A run's final score is its score at its (label, env)'s
-    final step (see :func:`final_steps`). rliable needs one run count per matrix: each label keeps its
-    first ``n`` seeds in every env, ``n`` being its smallest seed count over the tasks.
-    """
-    mats, envs, _ = _final_scores(df)
-    return mats, envs
-
-
-def final_steps(df: pd.DataFrame) -> dict[tuple[str, str], int]:
-    """The final step of each (label, env) of the aggregates: the last eval step all its runs reached."""
-    return _final_scores(df)[2]
-
-
-def _final_scores(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], list[str], dict[tuple[str, str], int]]:
-    scores = per_run_scores(df)
-    if not len(scores):
-        return {}, [], {}
-    labels = sorted(scores["label"].unique())
-    envs = sorted(set.intersection(*(set(scores.loc[scores["label"] == lb, "env"]) for lb in labels)))
-    dropped = sorted(set(scores["env"]) - set(envs))
-    if dropped:
-        warnings.warn(f"envs not run by every algorithm are left out of the aggregates: {dropped}",
-                      stacklevel=stacklevel_outside(_PACKAGE_DIR))
-    raw = sorted(set(envs) & _raw_envs(df))
-    if raw and len(raw) < len(envs):
-        warnings.warn(f"envs scored by raw returns (they declare no maximum) are left out of the aggregates "
-                      f"over normalized ones: {raw}", stacklevel=stacklevel_outside(_PACKAGE_DIR))
-        envs = [e for e in envs if e not in raw]
-    if not envs:
-        return {}, [], {}
-    out: dict[str, np.ndarray] = {}
-    steps: dict[tuple[str, str], int] = {}
-    for lb in labels:
-        cols = []
-        for env in envs:
-            steps[lb, env], col = _final_at(scores[(scores["label"] == lb) & (scores["env"] == env)])
-            cols.append(col)
-        n = min(len(c) for c in cols)
-        out[lb] = np.stack([c[:n] for c in cols], axis=1)
-    return out, envs, steps
-
-
-def _raw_envs(df: pd.DataFrame) -> set[str]:
-    """The envs of ``df`` scored by raw returns (none in a frame without a ``score_unit`` column)."""
-    if "score_unit" not in df:
-        return set()
-    return set(df.loc[df["score_unit"] == RAW, "env"])
-
-
 def score_label(df: pd.DataFrame, envs: Sequence[str] | None = None) -> str:
     """Axis label (lower case) of the scores of ``envs`` (default: all) in the long frame ``df``."""
     rows = df if envs is None else df[df["env"].isin(envs)]
@@ -115,131 +41,6 @@ def score_label(df: pd.DataFrame, envs: Sequence[str] | None = None) -> str:
     if units == {RAW}:
         return "raw return (the env declares no maximum)"
     return f"normalized score ({units.pop() if len(units) == 1 else 'return / max return'})"
-
-
-@contextmanager
-def _seeded(seed: int) -> Iterator[None]:
-    """Seed NumPy's global RNG for one rliable call, then put the caller's RNG state back.
-
-    rliable 1.2 draws bootstrap indices from the global RNG whatever random_state says; restoring the
-    state keeps a report or a plot from reseeding the user's process.
-    """
-    state = np.random.get_state()
-    np.random.seed(seed)
-    try:
-        yield
-    finally:
-        np.random.set_state(state)
-
-
-def aggregate_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0
-                        ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """IQM, mean, median, optimality gap of final scores: points (4,) and 95% CIs (2, 4) per label."""
-    from rliable import library as rly, metrics
-
-    mats, _ = final_score_matrices(df)
-    def agg(x: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x),
-                         metrics.aggregate_median(x), metrics.aggregate_optimality_gap(x)])
-    with _seeded(seed):
-        return rly.get_interval_estimates(mats, agg, reps=reps)
-
-
-def curve_estimates(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int = 0
-                    ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per label on ``env``: (env steps (n,), IQM (n,), 95% CI (2, n)) over the steps all seeds reached."""
-    from rliable import library as rly, metrics
-
-    scores = per_run_scores(df[df["env"] == env])
-    out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for lb in sorted(scores["label"].unique()):
-        s = scores[scores["label"] == lb]
-        table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
-        if table.shape[1] == 0:
-            continue
-        steps = table.columns.to_numpy(dtype=np.int64)
-        arr = table.to_numpy()[:, None, :]  # (runs, tasks=1, steps)
-        def iqm_per_step(x: np.ndarray) -> np.ndarray:
-            return np.array([metrics.aggregate_iqm(x[..., t]) for t in range(x.shape[-1])])
-        with _seeded(seed):
-            point, interval = rly.get_interval_estimates({lb: arr}, iqm_per_step, reps=reps)
-        out[lb] = (steps, point[lb], interval[lb])
-    return out
-
-
-def elapsed_at_steps(df: pd.DataFrame, env: str, normalized: bool = False) -> dict[str, pd.Series]:
-    """Per label on ``env``: the mean over seeds of the runs' compute time at each eval step (seconds;
-    ``normalized``: in calibration workloads, each run's time over its calibration seconds, NaN for a run
-    recorded without a calibration). Seeds whose time at a step is unknown are left out of its mean."""
-    if "elapsed_s" not in df or (normalized and "calibration_s" not in df):  # e.g. a frame made by hand
-        return {}
-    rows = df[(df["env"] == env) & (df["episode"] == 0)]
-    t = rows["elapsed_s"].astype("float64")
-    if normalized:
-        t = t / rows["calibration_s"].astype("float64")
-    per_seed = rows.assign(t=t).groupby(["label", "env_step"])["t"].mean()
-    return {lb: s.droplevel(0) for lb, s in per_seed.groupby(level=0)}
-
-
-def profile_estimates(df: pd.DataFrame, taus: np.ndarray | None = None, reps: int = DEFAULT_REPS,
-                      seed: int = 0) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Score-distribution performance profiles of final scores: taus (n,), profile (n,), CIs (2, n)."""
-    from rliable import library as rly
-
-    mats, envs = final_score_matrices(df)
-    if taus is None:  # normalized scores lie in [0, 1]; raw returns up to their largest final value
-        top = 1.0 if not set(envs) & _raw_envs(df) else max(float(m.max()) for m in mats.values())
-        taus = np.linspace(0.0, top, 41)
-    taus = np.asarray(taus, dtype=float)
-    with _seeded(seed):
-        profiles, cis = rly.create_performance_profile(mats, taus, reps=reps)
-    return taus, profiles, cis
-
-
-def improvement_pairs(labels: Sequence[str], algo_of: Mapping[str, str],
-                      baseline: str = BASELINE_ALGO) -> list[tuple[str, str]]:
-    """(variant label, baseline label) pairs: every label that uses the symmetry (an ``eq-*`` algorithm, or
-    the baseline with replay augmentation, ``<baseline>-aug``) against the plain baseline algorithm.
-
-    A variant is paired with the baseline label that shares the most of its settings (``[k=v,...]`` and
-    ``@preset``) and has none it lacks, so ``eq-tdmpc-O[seed_steps=250]`` meets ``tdmpc[seed_steps=250]``;
-    where none fits, the baseline label without overrides if present, else the first one.
-    """
-    base = sorted(lb for lb in labels if algo_of.get(lb) == baseline)
-    if not base:
-        return []
-    default = baseline if baseline in base else base[0]
-    uses_symmetry = ("eq-", f"{baseline}-aug")
-    from benchmarks.store import label_settings
-
-    base_settings = {b: label_settings(b) for b in base}
-    pairs = []
-    for lb in sorted(labels):
-        if not str(algo_of.get(lb, "")).startswith(uses_symmetry):
-            continue
-        fits = [b for b in base if base_settings[b] <= label_settings(lb)]
-        pairs.append((lb, max(fits, key=lambda b: len(base_settings[b])) if fits else default))
-    return pairs
-
-
-def improvement_estimates(df: pd.DataFrame, reps: int = DEFAULT_REPS, seed: int = 0,
-                          baseline: str = BASELINE_ALGO
-                          ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """P(eq variant > baseline) on final scores, keyed ``"X,Y"``: point and 95% CI (2,) per pair."""
-    from rliable import library as rly, metrics
-
-    mats, _ = final_score_matrices(df)
-    algo_of = dict(zip(df["label"], df["algo"])) if len(df) else {}
-    pairs = improvement_pairs(list(mats), algo_of, baseline)
-    point: dict[str, float] = {}
-    interval: dict[str, np.ndarray] = {}
-    for x, y in pairs:
-        with _seeded(seed):
-            p, ci = rly.get_interval_estimates({f"{x},{y}": (mats[x], mats[y])},
-                                               metrics.probability_of_improvement, reps=reps)
-        point.update({k: float(np.ravel(v)[0]) for k, v in p.items()})
-        interval.update({k: np.ravel(v) for k, v in ci.items()})  # (2,): lower, upper
-    return point, interval
 
 
 def _colors(labels: Sequence[str]) -> dict[str, Any]:
@@ -260,9 +61,6 @@ def _save(fig: Any, out: Path, name: str, formats: Sequence[str]) -> list[Path]:
         paths.append(p)
     return paths
 
-
-def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() or c in "-._" else "_" for c in text)
 
 
 def _score_axis(axis: Any, step: float = 0.25) -> None:
@@ -310,7 +108,7 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     """Write every figure of the store (or long DataFrame) ``data`` into ``out_dir``; returns the paths.
 
     Figures: ``curve_<env>`` (IQM vs env steps, one per env), ``curve_cpu_<env>`` (the same IQM against
-    the runs' compute hours at each step, :func:`elapsed_at_steps`), and over the envs every algorithm ran:
+    the runs' compute hours at each step, :func:`benchmarks.stats.elapsed_at_steps`), and over the envs every algorithm ran:
     ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``profile`` (performance profiles),
     ``improvement`` (P(variant > tdmpc) for eq-tdmpc and tdmpc-aug; only when both exist). Where no env
     was run by every algorithm (a store of several tiers), those three are drawn per env instead
@@ -338,12 +136,12 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     out.mkdir(parents=True, exist_ok=True)
     ci_text = f"95% stratified-bootstrap confidence intervals over runs (rliable, {reps} reps)"
     written: list[Path] = []
-    if _final_scores(df)[0]:
+    if final_scores(df)[0]:
         parts = [(df, "")]
     else:
         warnings.warn("no env was run by every algorithm here: the aggregate, profile and improvement figures "
                       "are drawn per env", stacklevel=stacklevel_outside(_PACKAGE_DIR))
-        parts = [(df[df["env"] == env], f"_{_slug(env)}") for env in sorted(df["env"].unique())]
+        parts = [(df[df["env"] == env], f"_{slug(env)}") for env in sorted(df["env"].unique())]
     for part, suffix in parts:
         written += _final_figures(part, out, suffix, colors, ci_text, reps, seed, formats)
 
@@ -366,7 +164,7 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
                   loc="best", fontsize="medium")
         _caption(fig, f"Line: IQM over seeds of each run's mean evaluation score ({score_label(df, [env])}), at the "
                       f"steps every seed reached.\nBand: {ci_text}.", below_in=0.05)
-        written += _save(fig, out, f"curve_{_slug(env)}", formats)
+        written += _save(fig, out, f"curve_{slug(env)}", formats)
         plt.close(fig)
         written += _cpu_curve(df, env, curves, colors, ci_text, formats, out)
     return written
@@ -399,7 +197,7 @@ def _cpu_curve(df: pd.DataFrame, env: str, curves: Mapping[str, tuple[np.ndarray
     _caption(fig, "x: the runs' compute time at each evaluation (their time counted in run.json, lost work left "
                   "out), as recorded\non their machines; `gmdp-bench report` gives it normalized by each run's "
                   f"calibration too.\nBand: {ci_text}.", below_in=0.6)
-    paths = _save(fig, out, f"curve_cpu_{_slug(env)}", formats)
+    paths = _save(fig, out, f"curve_cpu_{slug(env)}", formats)
     plt.close(fig)
     return paths
 
@@ -410,7 +208,7 @@ def _final_figures(df: pd.DataFrame, out: Path, suffix: str, colors: Mapping[str
     import matplotlib.pyplot as plt
     from rliable import plot_utils
 
-    mats, common, steps = _final_scores(df)
+    mats, common, steps = final_scores(df)
     title = _final_title(common, steps, mats)
     written: list[Path] = []
     point, interval = aggregate_estimates(df, reps, seed)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.plots import (DEFAULT_REPS, _final_at, _seeded, curve_estimates, elapsed_at_steps, per_run_scores,
-                              with_seeds)
+from benchmarks.plots import with_seeds
+from benchmarks.stats import DEFAULT_REPS, curve_estimates, elapsed_at_steps, final_at, per_run_scores, seeded
 from benchmarks.scores import score_unit
 from benchmarks.store import DAMAGED, load, load_runs
 
@@ -75,7 +75,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
         s = scores[scores["label"] == lb]
         if not len(s):
             continue
-        final_step[lb], finals[lb] = _final_at(s)
+        final_step[lb], finals[lb] = final_at(s)
         table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
         curves[lb] = table.mean(axis=0)
     best = max((float(v.mean()) for v in finals.values()), default=float("nan"))
@@ -94,7 +94,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                **_probe_summary(df, env, lb, final_step.get(lb))}
         if lb in finals:
             x = finals[lb][:, None]  # (runs, 1 task)
-            with _seeded(seed):
+            with seeded(seed):
                 pt, ci = rly.get_interval_estimates(
                     {lb: x}, lambda m: np.array([metrics.aggregate_mean(m), metrics.aggregate_iqm(m)]),
                     reps=reps)

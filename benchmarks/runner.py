@@ -16,28 +16,23 @@ import datetime as _dt
 import logging
 import math
 import os
-import platform
 import socket
-import subprocess
 import sys
 import time
 import traceback
-from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from agents.interface import Agent
-from benchmarks import calibration
 from benchmarks.probe import VisitedStates, pick_states, probe
+from benchmarks.provenance import attempt_provenance
 from benchmarks.spec import RunSpec
 from benchmarks.store import DAMAGED, DamagedRun, RunFiles, RunLock, RunLocked
 
 # Outcomes returned by execute_run (and the store's DAMAGED: a run folder that cannot be read, left alone).
 DONE, FAILED, SKIPPED, LOCKED, INTERRUPTED = "done", "failed", "skipped", "locked", "interrupted"
-_VERSION_PACKAGES = ("gmdp", "numpy", "torch", "escnn", "gymnasium", "mujoco", "dm_control", "shimmy",
-                     "stable_baselines3", "pandas", "rliable", "ray")
 _PROGRESS_INTERVAL_S = 1.0
 _PROGRESS_SLICE = 100  # env steps per learn() call at least (see the chunk loop)
 logger = logging.getLogger(__name__)  # notes of a run's worker, e.g. a checkpoint it had to skip
@@ -49,60 +44,6 @@ class NonFiniteLoss(FloatingPointError):
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def package_versions() -> dict[str, str | None]:
-    """Installed versions of the packages that decide a result."""
-    out: dict[str, str | None] = {"python": platform.python_version()}
-    for name in _VERSION_PACKAGES:
-        try:
-            out[name] = metadata.version(name.replace("_", "-"))
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def git_info(root: Path | None = None, ignore: Sequence[Path] = ()) -> dict[str, Any]:
-    """Commit of the source tree the package runs from (or of ``root``), whether it has uncommitted changes,
-    and which files. Tracked files under ``ignore`` (a results store that runs are writing) are data, not
-    changes of the code that ran, and do not count."""
-    root = root or Path(__file__).resolve().parent.parent
-    def git(*args: str) -> str | None:
-        try:
-            r = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
-        except (OSError, subprocess.TimeoutExpired):
-            return None
-        return r.stdout.strip() if r.returncode == 0 else None
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no")
-    modified = [line.split(maxsplit=1)[1] for line in (status or "").splitlines()]  # "XY path", from the top
-    top = git("rev-parse", "--show-toplevel") if modified and ignore else None
-    if top:
-        dirs = [Path(d).resolve() for d in ignore]
-        modified = [m for m in modified if not any((Path(top) / m).resolve().is_relative_to(d) for d in dirs)]
-    out: dict[str, Any] = {"commit": commit, "dirty": None if status is None else bool(modified)}
-    if modified:
-        out["modified"] = sorted(modified)
-    return out
-
-
-def host_info() -> dict[str, Any]:
-    """Where the run ran; the CPU model too, since float rounding (numpy's SIMD kernels) depends on it."""
-    return {"hostname": socket.gethostname(), "platform": platform.platform(),
-            "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
-            "cpu_model": cpu_model()}
-
-
-def cpu_model() -> str | None:
-    """The CPU's model name: from /proc/cpuinfo on Linux, platform.processor() elsewhere (None if unknown)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or None
 
 
 def eval_seed(seed: int, env_step: int) -> int:
@@ -228,8 +169,86 @@ def _base_meta(spec: RunSpec) -> dict[str, Any]:
                         "total_s": 0.0}}
 
 
+class _Progress:
+    """The run's progress (``progress.json`` and the launcher's callback), published at most every
+    ``_PROGRESS_INTERVAL_S`` unless forced."""
+
+    def __init__(self, files: RunFiles, on_progress: Callable[[dict[str, Any]], None] | None,
+                 fields: dict[str, Any]) -> None:
+        self.files, self.on_progress, self.fields = files, on_progress, fields
+        self._last = 0.0  # time.monotonic() of the last publication
+
+    def publish(self, force: bool = False) -> None:
+        """Write the progress file and call the callback (now if ``force``, else if the interval has passed)."""
+        now = time.monotonic()
+        if force or now - self._last >= _PROGRESS_INTERVAL_S:
+            self._last = now
+            self.fields["updated"] = time.time()
+            self.files.write_progress(self.fields)
+            if self.on_progress is not None:
+                self.on_progress(dict(self.fields))
+
+
+class _Attempt:
+    """One attempt of a run: its record in ``run.json``'s history, and which of its time counts.
+
+    The run's ``total_s`` counts an attempt's time up to the last point its work was on disk
+    (:meth:`count`); an attempt that ends without finishing (killed, failed) loses its time after that
+    point, counted in ``lost_s`` instead (a resume redoes that work).
+    """
+
+    def __init__(self, meta: dict[str, Any], files: RunFiles) -> None:
+        self.meta, self.files = meta, files
+        self.timings = meta.setdefault("timings", {})
+        for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s", "lost_s"):
+            self.timings.setdefault(k, 0.0)
+        self.record = meta["history"][-1]
+        self._t0 = time.perf_counter()
+        self._counted = 0.0  # the attempt's seconds already in total_s
+
+    @classmethod
+    def start(cls, spec: RunSpec, files: RunFiles, meta: dict[str, Any]) -> _Attempt:
+        """Mark the run as running and open a new attempt in its history (closing a killed one's record)."""
+        # The protocol may be extended (more --steps) but the eval cadence of a run is fixed at its start.
+        meta.update(steps=spec.steps, status="running", error=None, ended_at=None, pid=os.getpid(),
+                    attempts=int(meta.get("attempts", 0)) + 1)
+        meta.setdefault("started_at", _now())
+        history = meta.setdefault("history", [])
+        if history and "outcome" not in history[-1]:  # killed outright (SIGKILL, power): it could record nothing
+            history[-1]["outcome"] = "killed (its work after its last checkpoint is not counted)"
+        history.append({"attempt": meta["attempts"], "started_at": _now(), "resumed_from": None,
+                        "host": socket.gethostname()})
+        files.write_meta(meta)
+        return cls(meta, files)
+
+    def count(self) -> float:
+        """Count the attempt's time since the last call into ``total_s`` (call it where the work done so far
+        is on disk) and return the run's ``total_s``."""
+        elapsed = time.perf_counter() - self._t0
+        self.timings["total_s"] += elapsed - self._counted
+        self._counted = elapsed
+        self.record["wall_s"] = elapsed
+        return self.timings["total_s"]
+
+    def end(self, status: str, outcome: str, lost: bool) -> None:
+        """Close the attempt's record and write ``run.json`` with the run's ``status``; ``lost``: the time
+        since the last :meth:`count` is lost work (``lost_s``), not counted in ``total_s``."""
+        elapsed = time.perf_counter() - self._t0
+        if lost:
+            self.record["lost_s"] = elapsed - self._counted
+            self.timings["lost_s"] += elapsed - self._counted
+            self.record["wall_s"] = elapsed
+        else:
+            self.count()
+        self.meta.update(status=status, ended_at=_now())
+        self.record.update(outcome=outcome, ended_at=_now())
+        self.files.write_meta(self.meta)
+
+
 def _execute_locked(spec: RunSpec, files: RunFiles,
                     on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
+    """:func:`execute_run` with the run's lock held: resume (or make) the agent, then chunk and evaluate
+    until ``spec.steps``; a failure is recorded and returned, an interrupt recorded and raised."""
     try:
         files.check()
     except DamagedRun as e:  # left as it is: status, plot and report show it too
@@ -237,170 +256,134 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
     meta = files.read_meta() or _base_meta(spec)
     if is_done(files, spec.steps):
         return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": meta["env_steps"]}
-    # The protocol may be extended (more --steps) but the eval cadence of a run is fixed at its start.
-    meta.update(steps=spec.steps, status="running", error=None, ended_at=None, pid=os.getpid(),
-                attempts=int(meta.get("attempts", 0)) + 1)
-    meta.setdefault("started_at", _now())
-    history = meta.setdefault("history", [])
-    if history and "outcome" not in history[-1]:  # killed outright (SIGKILL, power): it could record nothing
-        history[-1]["outcome"] = "killed (its work after its last checkpoint is not counted)"
-    history.append({"attempt": meta["attempts"], "started_at": _now(), "resumed_from": None,
-                    "host": socket.gethostname()})
-    files.write_meta(meta)
-    timings = meta.setdefault("timings", {})
-    for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s", "lost_s"):
-        timings.setdefault(k, 0.0)
-    t_attempt = time.perf_counter()
-    last_total = 0.0
-    progress: dict[str, Any] = {"run_id": spec.run_id, "env_step": int(meta.get("env_steps", 0)),
-                                "target": spec.steps, "last_eval": meta.get("last_eval"),
-                                "steps_per_s": meta.get("steps_per_s"), "status": "running"}
-
-    def publish(force: bool = False, _last: list[float] = [0.0]) -> None:
-        now = time.monotonic()
-        if force or now - _last[0] >= _PROGRESS_INTERVAL_S:
-            _last[0] = now
-            progress["updated"] = time.time()
-            files.write_progress(progress)
-            if on_progress is not None:
-                on_progress(dict(progress))
-
-    def tick_total() -> float:
-        """Count the attempt's time since the last call into ``total_s`` (called where the work done so far
-        is on disk) and return the run's ``total_s``."""
-        nonlocal last_total
-        elapsed = time.perf_counter() - t_attempt
-        timings["total_s"] += elapsed - last_total
-        last_total = elapsed
-        history[-1]["wall_s"] = elapsed
-        return timings["total_s"]
-
-    def end_attempt(outcome: str, lost: bool) -> None:
-        """Close the attempt's record; ``lost``: its time since the last checkpointed work is lost work,
-        counted in ``lost_s`` (a resume redoes it), not in ``total_s``."""
-        elapsed = time.perf_counter() - t_attempt
-        if lost:
-            history[-1]["lost_s"] = elapsed - last_total
-            timings["lost_s"] += elapsed - last_total
-            history[-1]["wall_s"] = elapsed
-        else:
-            tick_total()
-        history[-1].update(outcome=outcome, ended_at=_now())
-
+    attempt = _Attempt.start(spec, files, meta)
+    progress = _Progress(files, on_progress, {"run_id": spec.run_id, "env_step": int(meta.get("env_steps", 0)),
+                                              "target": spec.steps, "last_eval": meta.get("last_eval"),
+                                              "steps_per_s": meta.get("steps_per_s"), "status": "running"})
     try:
-        t0 = time.perf_counter()
-        import gymnasium as gym
-
-        import agents
-        import gmdp_envs  # noqa: F401  (registers the suite in this process)
-        from agents import runtime
-        from benchmarks.scores import max_return
-        from benchmarks.spec import _ensure_env_registered
-
-        _ensure_env_registered(spec.env)
-        attempt = meta["history"][-1]
-        # Provenance of this attempt, kept beside the earlier attempts' (run.json's top-level copies are the
-        # latest attempt's); the calibration comes before anything of the run so that it measures the bare
-        # machine, and touches none of the run's RNG streams.
-        attempt.update(git=git_info(ignore=[files.dir.parent]), host=host_info(), versions=package_versions(),
-                       calibration=calibration.measure())
-        env = gym.make(spec.env)
-        eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
-        agent, note = _resume(files, env)
-        resumed = agent is not None
-        if not resumed and int(meta.get("env_steps", 0) or 0) > 0:  # e.g. the run's folder copied without them
-            note = f"no checkpoint of its {meta['env_steps']} env steps: trained again from zero"
-        if note is not None:
-            logger.warning("%s: %s", spec.run_id, note)
-            meta["history"][-1]["checkpoint"] = note
-        if not resumed:
-            env.reset(seed=spec.seed)  # seeds the env RNG; the agent's own learn loop takes over from here
-            agent = agents.make(spec.algo, env, preset=spec.preset, seed=spec.seed, **spec.agent_overrides())
-        timings["setup_s"] += time.perf_counter() - t0
+        agent, env, eval_env = _resume_or_make(spec, files, attempt)
         step = int(agent.env_steps)
-        meta["history"][-1]["resumed_from"] = step if resumed else None
-        meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
-                    env_spec=_env_spec(env), versions=attempt["versions"], git=attempt["git"],
-                    host=attempt["host"], calibration=attempt["calibration"], env_steps=step,
-                    max_return=max_return(env))
-        files.write_meta(meta)
-        # Rows logged after the checkpoint belong to a chunk (or an attempt) that died before saving: redone.
-        files.put_train([], after_step=step)
-        files.drop_eval_after(step)
         if step > 0 and step not in files.eval_steps():
             # Killed between checkpoint and eval rows: the eval of that checkpoint is still owed.
-            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress, tick_total)
+            _evaluate(agent, eval_env, spec, files, step, attempt, progress)
         while step < spec.steps:
-            target = min(spec.steps, (step // spec.eval_every + 1) * spec.eval_every)
-            rows: list[dict[str, Any]] = []
-
-            def log(d: Mapping[str, Any], _rows: list[dict[str, Any]] = rows) -> None:
-                row = {k: _plain(v) for k, v in d.items()}
-                row["wall_time"] = time.time()
-                _check_finite(row)
-                _rows.append(row)
-                if "env_step" in row:
-                    progress["env_step"] = int(row["env_step"])
-                if row.get("steps_per_s") is not None:
-                    progress["steps_per_s"] = float(row["steps_per_s"])
-                publish()
-
-            # learn continues exactly where it stopped, so the chunk is trained in slices purely to report
-            # progress between them (the agent may log only at episode ends).
-            piece = max(_PROGRESS_SLICE, spec.eval_every // 10)
-            while int(agent.env_steps) < target:
-                t0 = time.perf_counter()
-                before = int(agent.env_steps)
-                agent.learn(env, min(piece, target - before), log=log)
-                if int(agent.env_steps) <= before:
-                    raise RuntimeError(f"agent.learn({min(piece, target - before)}) did not advance "
-                                       f"env_steps ({before})")
-                dt = time.perf_counter() - t0
-                timings["learn_s"] += dt
-                progress["env_step"] = int(agent.env_steps)
-                progress["steps_per_s"] = (int(agent.env_steps) - before) / max(dt, 1e-9)
-                publish()
-            files.put_train(rows, after_step=step)
-            t0 = time.perf_counter()
-            _save_checkpoint(agent, files)
-            timings["save_s"] += time.perf_counter() - t0
-            step = int(agent.env_steps)
-            meta["env_steps"] = step
-            meta["runtime"] = runtime.settings()  # what this chunk trained with (threads, denormals, malloc)
-            meta["steps_per_s"] = step / timings["learn_s"] if timings["learn_s"] > 0 else None
-            tick_total()
+            step = _train_chunk(agent, env, spec, files, attempt, progress)
+            _evaluate(agent, eval_env, spec, files, step, attempt, progress)
             files.write_meta(meta)
-            _evaluate(agent, eval_env, spec, files, step, meta, timings, progress, tick_total)
-            files.write_meta(meta)
-            publish(force=True)
-        meta.update(status="done", ended_at=_now())
-        end_attempt(DONE, lost=False)
-        files.write_meta(meta)
-        progress["status"] = "done"
-        publish(force=True)
+            progress.publish(force=True)
+        attempt.end("done", DONE, lost=False)
+        progress.fields["status"] = "done"
+        progress.publish(force=True)
         return {"run_id": spec.run_id, "status": DONE, "error": None, "env_steps": step}
     except KeyboardInterrupt:
-        meta.update(status="partial", ended_at=_now())
-        end_attempt(INTERRUPTED, lost=True)
-        files.write_meta(meta)
+        attempt.end("partial", INTERRUPTED, lost=True)
         raise
     except Exception as e:  # a failing run is recorded and the sweep goes on
         tb = traceback.format_exc()
-        meta.update(status="failed", ended_at=_now(),
-                    error={"type": type(e).__name__, "message": f"{type(e).__name__}: {e}".splitlines()[0],
-                           "traceback": tb[-8000:]})
-        end_attempt(FAILED, lost=True)
-        files.write_meta(meta)
-        progress["status"] = "failed"
-        publish(force=True)
+        meta["error"] = {"type": type(e).__name__, "message": f"{type(e).__name__}: {e}".splitlines()[0],
+                         "traceback": tb[-8000:]}
+        attempt.end("failed", FAILED, lost=True)
+        progress.fields["status"] = "failed"
+        progress.publish(force=True)
         return {"run_id": spec.run_id, "status": FAILED, "error": meta["error"]["message"],
                 "env_steps": meta.get("env_steps")}
 
 
-def _evaluate(agent: Agent, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, meta: dict[str, Any],
-              timings: dict[str, float], progress: dict[str, Any], counted: Callable[[], float]) -> None:
-    """Evaluate and probe the agent at ``step`` and record it; ``counted()`` gives the run's compute time so
-    far (``total_s``), recorded with the evaluation as its ``elapsed_s``."""
+def _resume_or_make(spec: RunSpec, files: RunFiles, attempt: _Attempt) -> tuple[Agent, Any, Any]:
+    """Record the attempt's provenance, make the envs, then resume the agent from the run's checkpoint or
+    make it anew; drops the records past the checkpoint. Returns (agent, training env, evaluation env)."""
+    t0 = time.perf_counter()
+    import gymnasium as gym
+
+    import agents
+    import gmdp_envs  # noqa: F401  (registers the suite in this process)
+    from benchmarks.scores import max_return
+    from benchmarks.spec import ensure_env_registered
+
+    meta, record = attempt.meta, attempt.record
+    ensure_env_registered(spec.env)
+    # Provenance of this attempt, kept beside the earlier attempts' (run.json's top-level copies are the
+    # latest attempt's); measured before anything of the run is built.
+    record.update(attempt_provenance(ignore=[files.dir.parent]))
+    env = gym.make(spec.env)
+    eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
+    agent, note = _resume(files, env)
+    resumed = agent is not None
+    if not resumed and int(meta.get("env_steps", 0) or 0) > 0:  # e.g. the run's folder copied without them
+        note = f"no checkpoint of its {meta['env_steps']} env steps: trained again from zero"
+    if note is not None:
+        logger.warning("%s: %s", spec.run_id, note)
+        record["checkpoint"] = note
+    if not resumed:
+        env.reset(seed=spec.seed)  # seeds the env RNG; the agent's own learn loop takes over from here
+        agent = agents.make(spec.algo, env, preset=spec.preset, seed=spec.seed, **spec.agent_overrides())
+    attempt.timings["setup_s"] += time.perf_counter() - t0
+    step = int(agent.env_steps)
+    record["resumed_from"] = step if resumed else None
+    meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
+                env_spec=_env_spec(env), versions=record["versions"], git=record["git"], host=record["host"],
+                calibration=record["calibration"], env_steps=step, max_return=max_return(env))
+    files.write_meta(meta)
+    # Rows logged after the checkpoint belong to a chunk (or an attempt) that died before saving: redone.
+    files.put_train([], after_step=step)
+    files.drop_eval_after(step)
+    return agent, env, eval_env
+
+
+def _train_chunk(agent: Agent, env: Any, spec: RunSpec, files: RunFiles, attempt: _Attempt,
+                 progress: _Progress) -> int:
+    """Learn up to the next multiple of ``spec.eval_every``, append the chunk's train rows, save the
+    checkpoint and record it in ``run.json``; returns the env step reached."""
+    from agents import runtime
+
+    meta, timings = attempt.meta, attempt.timings
+    step = int(agent.env_steps)
+    target = min(spec.steps, (step // spec.eval_every + 1) * spec.eval_every)
+    rows: list[dict[str, Any]] = []
+
+    def log(d: Mapping[str, Any]) -> None:
+        row = {k: _plain(v) for k, v in d.items()}
+        row["wall_time"] = time.time()
+        _check_finite(row)
+        rows.append(row)
+        if "env_step" in row:
+            progress.fields["env_step"] = int(row["env_step"])
+        if row.get("steps_per_s") is not None:
+            progress.fields["steps_per_s"] = float(row["steps_per_s"])
+        progress.publish()
+
+    # learn continues exactly where it stopped, so the chunk is trained in slices purely to report
+    # progress between them (the agent may log only at episode ends).
+    piece = max(_PROGRESS_SLICE, spec.eval_every // 10)
+    while int(agent.env_steps) < target:
+        t0 = time.perf_counter()
+        before = int(agent.env_steps)
+        agent.learn(env, min(piece, target - before), log=log)
+        if int(agent.env_steps) <= before:
+            raise RuntimeError(f"agent.learn({min(piece, target - before)}) did not advance env_steps ({before})")
+        dt = time.perf_counter() - t0
+        timings["learn_s"] += dt
+        progress.fields["env_step"] = int(agent.env_steps)
+        progress.fields["steps_per_s"] = (int(agent.env_steps) - before) / max(dt, 1e-9)
+        progress.publish()
+    files.put_train(rows, after_step=step)
+    t0 = time.perf_counter()
+    _save_checkpoint(agent, files)
+    timings["save_s"] += time.perf_counter() - t0
+    step = int(agent.env_steps)
+    meta["env_steps"] = step
+    meta["runtime"] = runtime.settings()  # what this chunk trained with (threads, denormals, malloc)
+    meta["steps_per_s"] = step / timings["learn_s"] if timings["learn_s"] > 0 else None
+    attempt.count()
+    files.write_meta(meta)
+    return step
+
+
+def _evaluate(agent: Agent, eval_env: Any, spec: RunSpec, files: RunFiles, step: int, attempt: _Attempt,
+              progress: _Progress) -> None:
+    """Evaluate and probe the agent at ``step`` and append it to ``eval.csv``, with the run's compute time
+    so far (``total_s``) as its ``elapsed_s``."""
+    timings = attempt.timings
     t0 = time.perf_counter()
     eval_env.clear()
     returns = [float(r) for r in agent.evaluate(eval_env, spec.eval_episodes, seed=eval_seed(spec.seed, step))]
@@ -414,11 +397,10 @@ def _evaluate(agent: Agent, eval_env: Any, spec: RunSpec, files: RunFiles, step:
     gap = probe(agent, spec.algo, eval_env, pick_states(eval_env.states, spec.probe_states),
                 seed=eval_seed(spec.seed, step))
     timings["probe_s"] += time.perf_counter() - t0
-    files.put_eval(step, returns, wall_time=time.time(), elapsed_s=counted(), probe=gap)
-    meta["last_eval"] = float(np.mean(returns))
-    progress["last_eval"] = meta["last_eval"]
-    progress["eval_step"] = step  # the sweep's progress logs one line per new eval step
-    progress["env_step"] = step
+    files.put_eval(step, returns, wall_time=time.time(), elapsed_s=attempt.count(), probe=gap)
+    attempt.meta["last_eval"] = float(np.mean(returns))
+    # eval_step: the sweep's progress logs one line per new eval step.
+    progress.fields.update(last_eval=attempt.meta["last_eval"], eval_step=step, env_step=step)
 
 
 def run_in_worker(spec: RunSpec, root: str | os.PathLike[str]) -> dict[str, Any]:

@@ -131,7 +131,7 @@ def env_ids() -> tuple[str, ...]:
     return tuple(gmdp_envs.ENV_IDS)
 
 
-def _ensure_env_registered(env_id: str) -> None:
+def ensure_env_registered(env_id: str) -> None:
     """Import the module of a ``module:EnvId`` id (Gymnasium's convention) and ``gmdp_envs``."""
     import gmdp_envs  # noqa: F401  (registers the suite)
 
@@ -152,7 +152,7 @@ def env_info(env_id: str) -> dict[str, Any]:
     """Dims, exact group and available groups of an env (builds it once; cached)."""
     import gymnasium as gym
 
-    _ensure_env_registered(env_id)
+    ensure_env_registered(env_id)
     if _registered_id(env_id) not in gym.registry:
         raise SpecError(f"unknown env {env_id!r}; known: {', '.join(env_ids())}")
     env = gym.make(env_id)

@@ -197,14 +197,14 @@ def overrides_hash(overrides: Mapping[str, Any]) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:8]
 
 
-def _slug(text: str) -> str:
-    """File-name safe version of an id: '/' and ':' become '_'."""
+def slug(text: str) -> str:
+    """File-name safe version of an id (run folders, figure names): '/' and ':' become '_'."""
     return "".join(c if c.isalnum() or c in "-._" else "_" for c in text)
 
 
 def run_id(algo_label: str, env_id: str, seed: int, preset: str, overrides: Mapping[str, Any]) -> str:
     """Folder name of a run: ``<algo[-group]>__<env>__s<seed>__<preset>__<overrides hash>``."""
-    return f"{_slug(algo_label)}__{_slug(env_id)}__s{seed}__{_slug(preset)}__{overrides_hash(overrides)}"
+    return f"{slug(algo_label)}__{slug(env_id)}__s{seed}__{slug(preset)}__{overrides_hash(overrides)}"
 
 
 # --------------------------------------------------------------------------- one run's files
@@ -342,6 +342,42 @@ def iter_run_dirs(root: str | os.PathLike[str]) -> Iterator[Path]:
     for p in sorted(root.iterdir()):
         if p.is_dir() and (p / RUN_JSON).is_file():
             yield p
+
+
+class StoreMismatch(ValueError):
+    """A results store that does not fit what was asked of it (one line, meant for the user)."""
+
+
+def existing_store(path: str | os.PathLike[str]) -> Path:
+    """``path`` as a results directory; :class:`StoreMismatch` if there is no directory there."""
+    p = Path(path)
+    if not p.is_dir():
+        raise StoreMismatch(f"no results directory {str(path)!r}")
+    return p
+
+
+def check_existing(runs: Sequence[Any], root: str | os.PathLike[str]) -> dict[str, str]:
+    """An existing run keeps its eval protocol: :class:`StoreMismatch` for a run of ``runs`` (each with
+    ``run_id``, ``eval_every``, ``eval_episodes``, ``probe_states``) that ``root`` holds with another one.
+
+    Returns the runs whose folders cannot be read (run id -> the one-line reason): they are left alone.
+    """
+    damaged: dict[str, str] = {}
+    for sp in runs:
+        files = RunFiles(Path(root) / sp.run_id)
+        try:
+            files.check()
+        except DamagedRun as e:
+            damaged[sp.run_id] = str(e)
+            continue
+        meta = files.read_meta()
+        if not meta:
+            continue
+        for key in ("eval_every", "eval_episodes", "probe_states"):
+            if meta.get(key) is not None and meta[key] != getattr(sp, key):
+                raise StoreMismatch(f"run {sp.run_id} in {root} was started with {key.replace('_', '-')} "
+                                    f"{meta[key]}, not {getattr(sp, key)}; use another --out or the same value")
+    return damaged
 
 
 def run_state(meta: Mapping[str, Any], run_dir: str | os.PathLike[str]) -> str:

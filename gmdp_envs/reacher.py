@@ -19,8 +19,9 @@ from gmdp_envs.symmetry import GeometricSymmetry
 __all__ = ["ReacherEnv", "make_symmetry", "TARGET_SIZES"]
 
 EXACT_GROUP = "O(2)"
-#: dm_control's target radius per task.
-TARGET_SIZES = {"easy": _dm_reacher._BIG_TARGET, "hard": _dm_reacher._SMALL_TARGET}
+#: dm_control's target radius per task, copied from dm_control.suite.reacher (private there: _BIG_TARGET,
+#: _SMALL_TARGET); tests/gmdp_envs/test_dm_control_constants.py checks that they are still the suite's.
+TARGET_SIZES = {"easy": 0.05, "hard": 0.015}
 OBS_SPEC = (
     ("shoulder", "vector"),
     ("wrist_cos", "scalar"),

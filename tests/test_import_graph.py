@@ -122,3 +122,60 @@ def test_controls_a_planted_circle_and_an_upward_import_are_found(tmp_path: Path
     assert upward_imports(import_graph(tmp_path, ("low", "high")), ("low", "high")) == [("low.e", "high.d")]
     (low / "c.py").write_text("thing = 1\n")  # the circle broken
     assert find_cycle(import_graph(tmp_path, ("low", "high"))) is None
+
+
+def private_imports(root: Path, packages: tuple[str, ...]) -> list[tuple[str, str]]:
+    """``(module, name)`` for each ``from M import _name`` in ``packages`` that takes a private name of another
+    module (of this project or a third party). A private submodule of one's own package (``from
+    gmdp_envs._physics_env import ...`` in gmdp_envs) is the package's own business and does not count."""
+    mods = module_files(root, packages)
+    found = []
+    for name, path in mods.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, ast.ImportFrom) or node.module == "__future__":
+                continue
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                source = ".".join(base + ([node.module] if node.module else []))
+            else:
+                source = node.module or ""
+            for alias in node.names:
+                own_submodule = f"{source}.{alias.name}" in mods and source.split(".")[0] == name.split(".")[0]
+                if alias.name.startswith("_") and not own_submodule:
+                    found.append((name, f"{source}.{alias.name}"))
+                hidden = [p for p in source.split(".")[1:] if p.startswith("_")]
+                if hidden and source.split(".")[0] != name.split(".")[0]:  # a private module of another package
+                    found.append((name, f"{source}.{alias.name}"))
+    return found
+
+
+# The one third-party private import, and why: torch's dispatch-mode base class lives in a private module
+# (torch.profiler misattributes small CPU ops, see benchmarks/speed/op_profile.py); torch is pinned by the
+# Makefile's TORCH_SPEC, and the test below fails naming it if it moves.
+PINNED_THIRD_PARTY = [("benchmarks.speed.op_profile", "torch.utils._python_dispatch.TorchDispatchMode")]
+
+
+def test_no_module_imports_another_modules_private_names() -> None:
+    found = private_imports(ROOT, PACKAGES)
+    assert [f for f in found if f[1].split(".")[0] in PACKAGES] == []  # of the project: none at all
+    assert [f for f in found if f[1].split(".")[0] not in PACKAGES] == PINNED_THIRD_PARTY
+
+
+def test_the_pinned_third_party_private_names_exist() -> None:
+    import importlib
+
+    for _, name in PINNED_THIRD_PARTY:
+        module, _, attr = name.rpartition(".")
+        assert hasattr(importlib.import_module(module), attr), f"{name} is gone: see {PINNED_THIRD_PARTY}"
+
+
+def test_control_a_private_import_is_found(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "_inner.py").write_text("thing = 1\n_hidden = 2\n")
+    (pkg / "a.py").write_text("from pkg._inner import thing\nfrom __future__ import annotations\n")
+    assert private_imports(tmp_path, ("pkg",)) == []  # a package's own private module
+    (pkg / "b.py").write_text("def f():\n    from pkg._inner import _hidden\n    from torch.utils._x import Mode\n")
+    assert private_imports(tmp_path, ("pkg",)) == [("pkg.b", "pkg._inner._hidden"), ("pkg.b", "torch.utils._x.Mode")]

@@ -155,3 +155,31 @@ def test_write_refuses_what_read_would_refuse(tmp_path) -> None:
     check_plain({"a": cycle}, path)  # the unpickler can build such a list: the check terminates
     write({"a": {"b": [1, 2.0, "s", None, True, (torch.zeros(1),)], 3: {}}}, path)
     assert torch.load(path, weights_only=True)["a"]["b"][:5] == [1, 2.0, "s", None, True]
+
+
+def test_torchs_public_reader_names_the_global_but_not_the_entry(tmp_path, payload) -> None:
+    """Why checkpoint.py reads the opcodes itself: torch's public answer has no entry in it, and torch takes no
+    stand-in for a blocked module's global. If a torch release names the entry, this fails and the reader can go."""
+    path = tmp_path / "a.pt"
+    torch.save({"model": {}, "buffer": {"rows": [1, payload]}}, path)
+    names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    assert names == ["io.open"] and not any("buffer" in n or "rows" in n for n in names)
+    with pytest.raises(CheckpointError, match=r"entry 'buffer.rows' holds a pickled object \(io.open\)"):
+        agents.load(path, gym.make(ENV))
+    import os
+
+    blocked = tmp_path / "b.pt"
+    torch.save({"buffer": {"rows": _System()}}, blocked)
+    stand_in = type("StandIn", (), {"__init__": lambda self, *a: None})
+    with torch.serialization.safe_globals([(stand_in, "posix.system")]), pytest.raises(pickle.UnpicklingError,
+                                                                                        match="posix is blocked"):
+        torch.load(blocked, weights_only=True)
+    assert os.name != "posix" or "posix.system" in str(
+        pytest.raises(CheckpointError, agents.load, blocked, gym.make(ENV)).value)
+
+
+class _System:
+    def __reduce__(self):
+        import os
+
+        return (os.system, ("true",))

@@ -1,7 +1,6 @@
-"""rliable statistics behind the plots and the report: shapes, reproducibility, sanity of the CIs.
+"""The figures and the report of a store: what they show and say, byte-identical on the same data.
 
-The inputs are small score tables drawn here from a seeded RNG (test inputs, not results), in the
-long format that ``benchmarks.load`` returns.
+The inputs are the small score tables of ``test_bench_stats`` (test inputs, not results).
 """
 
 from __future__ import annotations
@@ -12,109 +11,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmarks import calibration, plots, report
-from benchmarks.store import PROBE_COLUMNS, RunFiles
+from test_bench_stats import ENVS, _frame
 
-ENVS = ("GMDP/A-v0", "GMDP/B-v0")
-STEPS = (1000, 2000, 3000)
-
-
-def _frame(n_seeds: int = 5, rng_seed: int = 0) -> pd.DataFrame:
-    rng = np.random.default_rng(rng_seed)
-    rows = []
-    for algo, label, skill in (("tdmpc", "tdmpc", 0.4), ("eq-tdmpc", "eq-tdmpc-O", 0.7)):
-        for env in ENVS:
-            for seed in range(n_seeds):
-                for k, step in enumerate(STEPS):
-                    for ep in range(2):
-                        ret = 1000 * np.clip(skill * (k + 1) / len(STEPS) + rng.normal(0, 0.1), 0, 1)
-                        rows.append({"algo": algo, "label": label, "env": env, "seed": seed, "env_step": step,
-                                     "episode": ep, "return": ret, "score": ret / 1000})
-    return pd.DataFrame(rows).assign(**{c: np.nan for c in PROBE_COLUMNS})  # as the store loads runs without a probe
-
-
-def test_final_score_matrices_shape_and_values() -> None:
-    df = _frame()
-    mats, envs = plots.final_score_matrices(df)
-    assert envs == sorted(ENVS) and set(mats) == {"tdmpc", "eq-tdmpc-O"}
-    assert mats["tdmpc"].shape == (5, 2)
-    last = df[(df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 3) & (df.env_step == 3000)]
-    assert mats["tdmpc"][3, 0] == pytest.approx(last["score"].mean())
-
-
-def test_aggregate_cis_shapes_reproducible_and_sane() -> None:
-    df = _frame()
-    p1, i1 = plots.aggregate_estimates(df, reps=300, seed=7)
-    p2, i2 = plots.aggregate_estimates(df, reps=300, seed=7)
-    _, i3 = plots.aggregate_estimates(df, reps=300, seed=8)
-    for lb in ("tdmpc", "eq-tdmpc-O"):
-        assert p1[lb].shape == (4,) and i1[lb].shape == (2, 4)
-        np.testing.assert_array_equal(i1[lb], i2[lb])  # same seed, same CIs
-        assert np.all(i1[lb][0] <= p1[lb] + 1e-12) and np.all(p1[lb] <= i1[lb][1] + 1e-12)
-    assert not np.array_equal(i1["tdmpc"], i3["tdmpc"])  # the seed matters
-    assert p1["eq-tdmpc-O"][0] > p1["tdmpc"][0]  # IQM ranks the better algorithm first
-    assert p1["tdmpc"][3] == pytest.approx(1 - p1["tdmpc"][1], abs=1e-9)  # gap = 1 - mean (scores < 1)
-
-
-def test_curve_estimates_per_env() -> None:
-    curves = plots.curve_estimates(_frame(), ENVS[1], reps=200, seed=0)
-    steps, point, ci = curves["eq-tdmpc-O"]
-    assert steps.tolist() == list(STEPS) and point.shape == (3,) and ci.shape == (2, 3)
-    assert np.all(np.diff(point) > 0)  # the synthetic scores rise with steps
-    again = plots.curve_estimates(_frame(), ENVS[1], reps=200, seed=0)
-    np.testing.assert_array_equal(again["eq-tdmpc-O"][2], ci)
-
-
-def test_profiles_and_probability_of_improvement() -> None:
-    df = _frame()
-    taus, prof, cis = plots.profile_estimates(df, reps=200, seed=0)
-    assert prof["tdmpc"].shape == taus.shape and cis["tdmpc"].shape == (2, len(taus))
-    assert prof["tdmpc"][0] == 1.0 and np.all(np.diff(prof["tdmpc"]) <= 0)
-    p, ci = plots.improvement_estimates(df, reps=200, seed=0)
-    assert list(p) == ["eq-tdmpc-O,tdmpc"] and ci["eq-tdmpc-O,tdmpc"].shape == (2,)
-    assert 0.5 < p["eq-tdmpc-O,tdmpc"] <= 1.0
-
-
-def test_improvement_pairs_every_symmetric_variant_with_the_plain_baseline() -> None:
-    algo_of = {"eq-tdmpc-O": "eq-tdmpc", "tdmpc-aug-O": "tdmpc-aug", "sac-aug-O": "sac-aug", "sac": "sac",
-               "tdmpc": "tdmpc"}
-    assert plots.improvement_pairs(list(algo_of), algo_of) == [("eq-tdmpc-O", "tdmpc"), ("tdmpc-aug-O", "tdmpc")]
-    assert plots.improvement_pairs(["eq-tdmpc-O", "sac"], algo_of) == []  # no baseline, no pair
-
-
-def test_improvement_pairs_match_the_baseline_run_with_the_same_settings() -> None:
-    labels = ["eq-tdmpc-O[seed_steps=250]", "eq-tdmpc-O[seed_steps=5000]", "tdmpc[seed_steps=250]",
-              "tdmpc[seed_steps=5000]", "eq-tdmpc-O[backend=fourier,seed_steps=5000]", "tdmpc@cpu",
-              "eq-tdmpc-O[seed_steps=1000]"]
-    algo_of = {lb: lb.split("[")[0].split("@")[0].replace("-O", "") for lb in labels}
-    assert dict(plots.improvement_pairs(labels, algo_of)) == {
-        "eq-tdmpc-O[seed_steps=250]": "tdmpc[seed_steps=250]",
-        "eq-tdmpc-O[seed_steps=5000]": "tdmpc[seed_steps=5000]",
-        # a baseline with a setting the variant lacks (tdmpc@cpu) never fits
-        "eq-tdmpc-O[backend=fourier,seed_steps=5000]": "tdmpc[seed_steps=5000]",
-        "eq-tdmpc-O[seed_steps=1000]": "tdmpc@cpu",  # none fits: the first baseline label
-    }
-
-
-def test_bootstraps_leave_the_callers_global_rng_as_it_was() -> None:
-    np.random.seed(123)
-    expected = np.random.random(3)
-    np.random.seed(123)
-    plots.curve_estimates(_frame(), ENVS[0], reps=50, seed=0)
-    plots.aggregate_estimates(_frame(), reps=50, seed=0)
-    np.testing.assert_array_equal(np.random.random(3), expected)
-    # Control: inside, the global RNG is reseeded (what rliable draws from), so the check above can fail.
-    with plots._seeded(0):
-        inside = np.random.random(3)
-    np.random.seed(0)
-    np.testing.assert_array_equal(inside, np.random.random(3))
+from benchmarks import calibration, plots, report, stats
+from benchmarks.store import RunFiles
 
 
 def test_report_curve_table_gives_the_curve_figures_numbers() -> None:
     df = _frame()
     df = df[~((df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 1) & (df.env_step == 3000))]
     t = report.curve_table(df, ENVS[0], reps=100, seed=0)
-    for label, (steps, point, ci) in plots.curve_estimates(df, ENVS[0], reps=100, seed=0).items():
+    for label, (steps, point, ci) in stats.curve_estimates(df, ENVS[0], reps=100, seed=0).items():
         rows = t[t.algorithm == label]
         assert rows["env_step"].tolist() == steps.tolist() and rows["seeds"].eq(5).all()
         np.testing.assert_array_equal(rows["iqm"], point)
@@ -125,13 +32,6 @@ def test_report_curve_table_gives_the_curve_figures_numbers() -> None:
     last = lines[-1].strip("|").split("|")
     r = t[(t.algorithm == "eq-tdmpc-O") & (t.env_step == 3000)].iloc[0]
     assert [c.strip() for c in last] == ["3,000", f"{r.iqm:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]", "—"]
-
-
-def test_unequal_seed_counts_use_the_common_number() -> None:
-    df = _frame()
-    df = df[~((df.label == "tdmpc") & (df.env == ENVS[0]) & (df.seed == 4))]
-    mats, _ = plots.final_score_matrices(df)
-    assert mats["tdmpc"].shape == (4, 2) and mats["eq-tdmpc-O"].shape == (5, 2)
 
 
 def test_make_plots_writes_png_and_pdf(tmp_path: Path) -> None:
@@ -308,25 +208,17 @@ def test_envs_selects_what_is_plotted_and_names_an_unknown_one(tmp_path: Path) -
         plots.make_plots(_frame(n_seeds=2), tmp_path, reps=50, envs=["GMDP/C-v0"])
 
 
-def test_left_out_envs_warn_at_the_callers_line() -> None:
-    df = _frame(n_seeds=2)
-    df = df[~((df.label == "tdmpc") & (df.env == ENVS[1]))]  # B-v0 run by one algorithm only
-    with pytest.warns(UserWarning, match=r"left out of the aggregates: \['GMDP/B-v0'\]") as rec:
-        plots.aggregate_estimates(df, reps=50)  # final_score_matrices, two calls below this line
-    assert {w.filename for w in rec} == {__file__}
-
-
 def test_raw_return_envs_are_labelled_and_kept_out_of_normalized_aggregates(tmp_path: Path) -> None:
     df = _frame(n_seeds=2).assign(score_unit="return / 1000")
     raw = df["env"] == ENVS[1]
     df.loc[raw, "score"] = df.loc[raw, "return"]  # B-v0 declares no maximum: raw returns
     df.loc[raw, "score_unit"] = "raw return"
     with pytest.warns(UserWarning, match=r"raw returns .* left out of the aggregates over normalized ones"):
-        mats, envs = plots.final_score_matrices(df)
+        mats, envs = stats.final_score_matrices(df)
     assert envs == [ENVS[0]] and mats["tdmpc"].shape == (2, 1) and mats["tdmpc"].max() <= 1.0
     assert plots.score_label(df, [ENVS[0]]) == "normalized score (return / 1000)"
     assert plots.score_label(df, [ENVS[1]]) == "raw return (the env declares no maximum)"
     only_raw = df[raw]
-    assert plots.final_score_matrices(only_raw)[1] == [ENVS[1]]  # alone, raw envs are aggregated
-    taus, _, _ = plots.profile_estimates(only_raw, reps=20)
-    assert taus[-1] == max(m.max() for m in plots.final_score_matrices(only_raw)[0].values()) > 1.0
+    assert stats.final_score_matrices(only_raw)[1] == [ENVS[1]]  # alone, raw envs are aggregated
+    taus, _, _ = stats.profile_estimates(only_raw, reps=20)
+    assert taus[-1] == max(m.max() for m in stats.final_score_matrices(only_raw)[0].values()) > 1.0
