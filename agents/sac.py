@@ -25,6 +25,11 @@ from agents.config import RunConfig, config_from_dict
 from agents.params import param_counts
 
 CHECKPOINT_FORMAT = 2  # 1: SB3's model zip and replay-buffer pickle (refused: reading them runs pickle)
+#: The private attributes of stable-baselines3's SAC and of Gymnasium's TimeLimit that this adapter sets to
+#: continue a saved or moved episode exactly: neither library offers a public way. pyproject pins both to
+#: the tested range; tests/agents/test_pinned_internals.py fails naming any of them that changes.
+SB3_INTERNALS = ("_last_obs", "_n_updates", "_episode_num")
+GYMNASIUM_INTERNALS = ("TimeLimit._elapsed_steps",)
 # The arrays of SB3's ReplayBuffer (and of its subclasses); the first len(buffer) rows are saved.
 _BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
@@ -32,6 +37,8 @@ _BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "do
 @dataclass
 class SACConfig(RunConfig):
     """SB3 SAC's hyperparameters (defaults: SB3's own); every field can be overridden by name."""
+
+    PRESET_FAMILY: ClassVar[str] = "sac"  # its presets: agents.presets' "sac" overrides
 
     action_repeat: int = 1  # SAC acts every environment step (recorded; only 1 is supported)
     learning_rate: float = 3e-4  # Adam learning rate of actor, critics and entropy coefficient
@@ -81,14 +88,6 @@ class SACConfig(RunConfig):
             return float(v)
         except ValueError:
             raise ValueError(f"{name} must be 'auto', 'auto_<init>' or a number, got {v!r}") from None
-
-
-SAC_PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {},
-    "cpu": {"net_arch": "128,128", "batch_size": 128},
-    "demo": {"net_arch": "128,128", "batch_size": 128},  # presets are shared by name: as cpu
-    "smoke": {"net_arch": "32,32", "batch_size": 32, "learning_starts": 50, "buffer_size": 20_000},
-}
 
 
 def _find_wrapper(env: gym.Env, cls: type) -> gym.Env | None:
@@ -159,7 +158,6 @@ class SAC:
     """SB3 SAC with ``learn`` / ``act`` / ``evaluate`` / ``save`` / ``agents.load``."""
 
     config_class: ClassVar[type] = SACConfig
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = SAC_PRESETS
     CHECKPOINT_FORMAT: ClassVar[int] = CHECKPOINT_FORMAT
     # The entries of a checkpoint (see ``save``) and their types, checked before any of them is used.
     CHECKPOINT_ENTRIES: ClassVar[dict[str, Any]] = {
@@ -173,7 +171,7 @@ class SAC:
         if not isinstance(config, SACConfig):
             raise ValueError(f"config must be a SACConfig, got {type(config).__name__}")
         config.validate()
-        self.config = config
+        self.config = dataclasses.replace(config)  # the agent's own: resolving "auto" never changes the caller's
         self.obs_dim, self.act_dim = trainer.check_spaces(env)
         self._max_episode_steps = trainer.max_episode_steps(env)
         self._env_entry = checkpoint.env_entry(env)  # how agents.load(path) makes this env again
@@ -199,8 +197,8 @@ class SAC:
             policy_kwargs={"net_arch": c.hidden_sizes()}, seed=c.seed, device=c.device, verbose=0,
             **self._replay_buffer_args(env),
         )
-        if c.augment:
-            c.augment = model.replay_buffer.group  # as the buffer resolved it ("auto" -> a name)
+        if c.augment:  # as the buffer resolved it ("auto" -> a name)
+            self.config = dataclasses.replace(c, augment=model.replay_buffer.group)
         return model
 
     def _replay_buffer_args(self, env: gym.Env) -> dict[str, Any]:
@@ -209,7 +207,7 @@ class SAC:
         if not c.augment:
             return {}
         from agents.augmented_replay import AugmentedReplayBuffer
-        from agents.groups import require_symmetry
+        from agents.group_choice import require_symmetry
 
         sym = require_symmetry(getattr(env.unwrapped, "symmetry", None), self.obs_dim, self.act_dim,
                                f"augment={c.augment!r}")
@@ -335,7 +333,7 @@ class SAC:
         from stable_baselines3.common.save_util import recursive_getattr
 
         m = self.model
-        _, variables = m._get_torch_save_params()  # SB3's split: state dicts, and bare tensors (log_ent_coef)
+        variables = self._entropy_tensors()
         checkpoint.write({
             "algo": agents.algo_name(type(self)), "format": CHECKPOINT_FORMAT,
             "config": dataclasses.asdict(self.config),
@@ -349,6 +347,11 @@ class SAC:
             "env": self._env_entry,
         }, path)
 
+    def _entropy_tensors(self) -> tuple[str, ...]:
+        """The model's entropy-coefficient tensor, which no state dict holds: ``log_ent_coef`` when it is
+        learned (``ent_coef="auto..."``), else the fixed ``ent_coef_tensor`` (SB3 SAC's public attributes)."""
+        return ("log_ent_coef",) if self.model.ent_coef_optimizer is not None else ("ent_coef_tensor",)
+
     @classmethod
     def _from_checkpoint(cls, ckpt: dict[str, Any], env: gym.Env) -> SAC:
         """Rebuild an agent from a checkpoint dict whose layout ``agents.load`` has checked: a new SB3 model
@@ -357,7 +360,7 @@ class SAC:
 
         agent = cls(env, config_from_dict(SACConfig, ckpt["config"]))
         m = agent.model
-        names, variables = m._get_torch_save_params()
+        names, variables = list(m.get_parameters()), agent._entropy_tensors()
         _check_names("sb3_state_dicts", ckpt["sb3_state_dicts"], names)
         _check_names("sb3_tensors", ckpt["sb3_tensors"], variables)
         m.set_parameters(ckpt["sb3_state_dicts"], exact_match=True, device=m.device)

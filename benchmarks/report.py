@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from benchmarks.plots import (DEFAULT_REPS, _final_at, _seeded, curve_estimates, elapsed_at_steps, per_run_scores,
-                              with_seeds)
+from benchmarks.plots import with_seeds
+from benchmarks.stats import (DEFAULT_REPS, curve_estimates, elapsed_at_steps, final_at, improvement_pairs,
+                              per_run_scores, seeded)
 from benchmarks.scores import score_unit
 from benchmarks.store import DAMAGED, load, load_runs
 
@@ -79,7 +80,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
         s = scores[scores["label"] == lb]
         if not len(s):
             continue
-        final_step[lb], finals[lb] = _final_at(s)
+        final_step[lb], finals[lb] = final_at(s)
         table = s.pivot(index="seed", columns="env_step", values="score").dropna(axis=1)
         curves[lb] = table.mean(axis=0)
     best = max((float(v.mean()) for v in finals.values()), default=float("nan"))
@@ -98,7 +99,7 @@ def env_table(df: pd.DataFrame, runs: pd.DataFrame, env: str, reps: int = DEFAUL
                **_probe_summary(df, env, lb, final_step.get(lb))}
         if lb in finals:
             x = finals[lb][:, None]  # (runs, 1 task)
-            with _seeded(seed):
+            with seeded(seed):
                 pt, ci = rly.get_interval_estimates(
                     {lb: x}, lambda m: np.array([metrics.aggregate_mean(m), metrics.aggregate_iqm(m)]),
                     reps=reps)
@@ -131,11 +132,9 @@ def curve_table(df: pd.DataFrame, env: str, reps: int = DEFAULT_REPS, seed: int 
 
 
 def separation_table(curve: pd.DataFrame, algo_of: dict[str, str]) -> pd.DataFrame:
-    """Where the IQM curves of each symmetric variant and its baseline (``plots.improvement_pairs``) are apart:
+    """Where the IQM curves of each symmetric variant and its baseline (``stats.improvement_pairs``) are apart:
     the eval steps both reached at which the variant's 95% CI lies wholly above the baseline's, or wholly
     below it (the unrounded intervals do not meet), and the steps where they overlap."""
-    from benchmarks.plots import improvement_pairs
-
     by = {lb: g.set_index("env_step") for lb, g in curve.groupby("algorithm")}
     rows = []
     for x, y in improvement_pairs(list(by), algo_of):
