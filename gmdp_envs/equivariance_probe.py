@@ -5,6 +5,8 @@ For any callable policy, observation -> action (numpy only, no torch)::
     gap = policy_equivariance(lambda s: model.predict(s, deterministic=True)[0], sym, "O", visited_states)
     gap.mean, gap.max                    # 0 for an exactly equivariant policy
 
+A continuous group (``"O3"``, ``"SO2"``, ...) is probed at the identity and ``n_elements`` Haar-random elements.
+
 A policy with internal randomness (a sampling-based planner with fixed noise, say) is equivariant when
 transforming its state and its noise together transforms its action. With ``noise_frame=True`` the policy
 is called as ``policy(obs, rho_act)``, with the ``(act_dim, act_dim)`` matrix of the element whose
@@ -21,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from gmdp_envs.group_matrices import GroupMatrices
+
 __all__ = ["EquivarianceGap", "policy_equivariance"]
 
 
@@ -33,7 +37,8 @@ class EquivarianceGap:
         mean, max: mean and max over every (element, state) pair of the Euclidean norm
             ``|pi(rho_S(g) s) - rho_A(g) pi(s)|`` (actions in the env's units).
         n_states: how many states were probed.
-        per_element: ``(order,)`` the mean over the states of each element's gap, in the group's order.
+        per_element: ``(order,)`` the mean over the states of each element's gap, in the group's order
+            (a continuous group: the identity, then the sampled elements).
     """
 
     group: str
@@ -44,7 +49,7 @@ class EquivarianceGap:
 
 
 def policy_equivariance(policy: Callable[..., Any], symmetry: Any, group: str, states: Any, *,
-                        noise_frame: bool = False) -> EquivarianceGap:
+                        noise_frame: bool = False, n_elements: int = 24, rng: Any = 0) -> EquivarianceGap:
     """Mean and max of ``|pi(rho_S(g) s) - rho_A(g) pi(s)|`` over every element ``g`` of ``group`` and ``states``.
 
     Args:
@@ -52,7 +57,9 @@ def policy_equivariance(policy: Callable[..., Any], symmetry: Any, group: str, s
             (see the module docstring). It is called ``(order + 1) * len(states)`` times, the identity
             element included (a policy that is not deterministic shows up there).
         symmetry: the env's :class:`~gmdp_envs.GeometricSymmetry` (``env.unwrapped.symmetry``).
-        group: a finite group name of ``symmetry`` (``symmetry.available_groups()``).
+        group: a finite group name of ``symmetry`` (``symmetry.available_groups()``), or a continuous one
+            (``symmetry.continuous_groups()``): then the identity and ``n_elements`` Haar-random elements
+            drawn with ``rng`` (a seed or ``numpy.random.Generator``; ignored for a finite group) are probed.
         states: ``(N, obs_dim)`` observations, e.g. ones the policy visited. Each transformed state is
             given to the policy in the dtype of ``states`` (float32 for an env's observations).
 
@@ -60,7 +67,10 @@ def policy_equivariance(policy: Callable[..., Any], symmetry: Any, group: str, s
         ValueError: for an unknown group, states of the wrong shape or non-finite, or a policy whose
             action is not a finite ``(act_dim,)`` vector.
     """
-    mats = symmetry.group_matrices(group)
+    if group in getattr(symmetry, "continuous_groups", list)():
+        mats = GroupMatrices.sample(symmetry, group, n_elements, rng)
+    else:
+        mats = symmetry.group_matrices(group)
     s = np.asarray(states)
     if s.ndim != 2 or s.shape[0] < 1 or s.shape[1] != mats.obs_dim:
         raise ValueError(f"states must have shape (N >= 1, {mats.obs_dim}), got {s.shape}")

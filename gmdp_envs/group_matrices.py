@@ -56,7 +56,18 @@ class GroupMatrices:
     @classmethod
     def of(cls, symmetry: Any, name: str) -> GroupMatrices:
         """The matrices of group ``name`` of ``symmetry`` (a :class:`~gmdp_envs.GeometricSymmetry`)."""
-        return cls(name, symmetry.group(name).elements, symmetry.rho_obs_group(name), symmetry.rho_act_group(name))
+        rho_obs = symmetry.rho_obs_group(name)  # first: its one-line error for a continuous group
+        return cls(name, symmetry.group(name).elements, rho_obs, symmetry.rho_act_group(name))
+
+    @classmethod
+    def sample(cls, symmetry: Any, name: str, n: int, rng: Any = None) -> GroupMatrices:
+        """The matrices of ``n`` Haar-random elements of the continuous group ``name`` (``symmetry.group(name)
+        .sample(n, rng)``), with the identity put first; ``order`` is then ``n + 1``."""
+        group = symmetry.group(name)
+        if not hasattr(group, "sample"):
+            raise ValueError(f"{name} is a finite group: use GroupMatrices.of (every element)")
+        g = np.concatenate([np.eye(symmetry.dim)[None], group.sample(n, rng)])
+        return cls(name, g, np.stack([symmetry.rho_obs(x) for x in g]), np.stack([symmetry.rho_act(x) for x in g]))
 
     @property
     def order(self) -> int:

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from gmdp_envs import escnn_bridge
+from gmdp_envs.continuous_groups import EXACT_NAMES, ContinuousGroup, continuous_group, continuous_group_names
 from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
 
@@ -213,11 +214,11 @@ class GeometricSymmetry:
 
     def rho_obs_group(self, name: str) -> np.ndarray:
         """``(order, obs_dim, obs_dim)``: :meth:`rho_obs` of every element of ``group(name)``, in its order."""
-        return np.stack([self.rho_obs(g) for g in self.group(name).elements])
+        return np.stack([self.rho_obs(g) for g in self._finite(name).elements])
 
     def rho_act_group(self, name: str) -> np.ndarray:
         """``(order, act_dim, act_dim)``: :meth:`rho_act` of every element of ``group(name)``, in its order."""
-        return np.stack([self.rho_act(g) for g in self.group(name).elements])
+        return np.stack([self.rho_act(g) for g in self._finite(name).elements])
 
     def group_matrices(self, name: str) -> GroupMatrices:
         """Both stacks of group ``name`` and batched transforms by one element per row (replay augmentation)."""
@@ -231,8 +232,14 @@ class GeometricSymmetry:
         """
         return group_names(self.dim)
 
-    def group(self, name: str) -> FiniteGroup:
-        """The finite group ``name`` as element matrices (identity first). ValueError for an unknown name."""
+    def group(self, name: str) -> FiniteGroup | ContinuousGroup:
+        """The finite group ``name`` as element matrices (identity first). ValueError for an unknown name.
+
+        A continuous group name (:meth:`continuous_groups`) gives a :class:`~gmdp_envs.continuous_groups.ContinuousGroup`,
+        which draws Haar-random elements (``sample(n, rng)``).
+        """
+        if name in continuous_group_names(self.dim):
+            return continuous_group(name, self.dim)
         try:
             return finite_group(name, self.dim)
         except (ValueError, TypeError):
@@ -246,9 +253,12 @@ class GeometricSymmetry:
 
         O(2)/O(3) contain every 2D/3D group, SO(2) every C_N, SO(3) T, O and I; in 2D, D_N contains D_M and C_M
         iff M divides N, C_N contains C_M iff M divides N; a finite 3D exact group is checked numerically.
+        A continuous group (``O3``, ``SO3``, ``O2``, ``SO2``) is exact where the exact group is it or O(dim).
         """
         grp = self.group(name)  # validates the name
         ex = self.exact_group
+        if isinstance(grp, ContinuousGroup):  # O(d) contains SO(d); a finite exact group contains neither
+            return ex == EXACT_NAMES[name] or ex == _CONTINUOUS[self.dim]
         if ex == _CONTINUOUS[self.dim]:
             return True
         if ex == _SO[self.dim]:
@@ -272,6 +282,19 @@ class GeometricSymmetry:
             divisors = [m for m in range(1, parsed[1] + 1) if parsed[1] % m == 0]
             return [f"{k}{m}" for k in kinds for m in divisors]
         return [n for n in names if self.is_exact(n)]
+
+    # ------------------------------------------------------------------ continuous groups
+    def continuous_groups(self) -> list[str]:
+        """The continuous group names :meth:`group` takes for this ``dim``: 2D ``O2, SO2``; 3D ``O3, SO3``."""
+        return continuous_group_names(self.dim)
+
+    def _finite(self, name: str) -> FiniteGroup:
+        grp = self.group(name)
+        if isinstance(grp, ContinuousGroup):
+            raise ValueError(f"{name} is a continuous group: stacking every element needs a finite group "
+                             f"({', '.join(self.available_groups())}); draw elements with "
+                             f"symmetry.group({name!r}).sample(n, rng)")
+        return grp
 
     # ------------------------------------------------------------------ escnn
     def to_escnn(self, name: str) -> tuple[Any, Any, Any]:

@@ -1,12 +1,17 @@
-"""Equivariant TD-MPC: TD-MPC whose components are G-equivariant for a finite group G chosen by the user.
+"""Equivariant TD-MPC: TD-MPC whose components are G-equivariant for a group G chosen by the user.
+
+G is a finite group (regular-representation latent fields, the ``fourier`` or ``escnn`` backend) or one of
+the continuous groups O(3), SO(3), O(2), SO(2) (scalar and vector channels, the ``vector`` backend:
+:mod:`agents.equivariant.continuous`).
 
 ``EqTDMPC`` differs from :class:`agents.tdmpc.agent.TDMPC` only through the seams TD-MPC exposes:
 
 - ``_build_components``: equivariant encoder and latent dynamics on regular-representation latent fields,
   invariant reward and twin Q, equivariant policy mean (see :mod:`agents.equivariant.networks`); any of
   them can be switched back to a plain TD-MPC network (``eq_encoder=False``, ...) for ablations;
-- ``_build_action_geometry``: TD-MPC's own per-coordinate geometry where G acts on the actions by signed
-  permutations (which it already commutes with, so the planner is exactly TD-MPC's), else a
+- ``_build_action_geometry``: TD-MPC's own per-coordinate geometry where a finite G acts on the actions by
+  signed permutations (which it already commutes with, so the planner is exactly TD-MPC's), else (and for
+  every continuous G) a
   :class:`~agents.tdmpc.action_space.FieldGeometry` (radial squash/clamp, isotropic std per vector field),
   so that the planner's sampling distribution transforms with rho_A;
 - ``_act_transforms``: with ``g_augment``, every planning candidate is also evaluated transformed by each
@@ -38,6 +43,13 @@ from agents.tdmpc.config import TDMPC_PRESETS, TDMPCConfig
 from agents.tdmpc.networks import COMPONENTS, build_components
 
 from . import irreps
+from .continuous import (
+    ContinuousSpaces,
+    build_continuous_component,
+    continuous_count_fn,
+    make_continuous_spaces,
+    start_widths,
+)
 from .mlp import BACKENDS
 from .networks import (
     COMPONENT_KINDS,
@@ -56,6 +68,8 @@ logger = logging.getLogger(__name__)
 # Which config flag switches which component.
 _FLAG = {"encoder": "eq_encoder", "dynamics": "eq_dynamics", "reward": "eq_reward", "q1": "eq_q", "q2": "eq_q",
          "pi": "eq_pi"}
+#: Every backend name: the finite groups' (:data:`BACKENDS`) and the continuous groups' ``vector``.
+ALL_BACKENDS = (*BACKENDS, "vector")
 
 
 @dataclass
@@ -63,36 +77,40 @@ class EqTDMPCConfig(TDMPCConfig):
     """TD-MPC's config plus the equivariance options (every field can be overridden by name).
 
     Attributes:
-        group: finite group name accepted by ``env.unwrapped.symmetry.group`` (2D: ``D4``, ``D8``, ``C8``...;
-            3D: ``O``, ``I``, ``Oh``, ``Ih``), or ``"auto"`` (2D: D8 if exact else the largest exact D_N;
-            3D: I). Resolved at construction and recorded in the agent's config.
+        group: group name accepted by ``env.unwrapped.symmetry.group``: finite (2D: ``D4``, ``D8``, ``C8``...;
+            3D: ``O``, ``I``, ``Oh``, ``Ih``) or continuous (2D: ``O2``, ``SO2``; 3D: ``O3``, ``SO3``), or
+            ``"auto"`` (2D: D8 if exact else the largest exact D_N; 3D: I). Resolved at construction and
+            recorded in the agent's config.
         backend: equivariant MLP backend, ``"auto"`` (the default: fourier where G has only real-type irreps,
             as D_N, O, I, Oh, Ih do, without importing escnn; else escnn), ``"fourier"`` (irrep basis computed
             with numpy: the same function class, several times faster) or ``"escnn"`` (dense; needs the
-            ``gmdp[escnn]`` extra; the reference). Resolved at construction and recorded in the agent's config.
+            ``gmdp[escnn]`` extra; the reference); a continuous group takes ``"vector"`` (``"auto"`` picks it:
+            scalar and vector channels, :mod:`agents.equivariant.vector_mlp`). Resolved at construction and
+            recorded in the agent's config.
         eq_encoder, eq_dynamics, eq_reward, eq_q, eq_pi: make that component equivariant (False: plain MLP
             on the flat vectors, the paper's ablations).
-        latent_fields: regular fields of the latent; 0: ``round(latent_dim / sqrt(|G|))``.
+        latent_fields: regular fields of the latent; 0: ``round(latent_dim / sqrt(|G|))``. For a continuous
+            group: vector channels of the latent (0: ``round(latent_dim / (2 dim))``; scalars fill the rest).
         g_augment: also evaluate every planning candidate transformed by each group element.
     """
 
-    group: str = "auto"  # finite group of the env's symmetry the networks are equivariant to, or "auto"
+    group: str = "auto"  # group of the env's symmetry the networks are equivariant to (finite, O3/SO3/O2/SO2), or "auto"
     # auto: the escnn and fourier backends learned alike in the reference cross-check (results/README.md),
     # and fourier is faster and needs no escnn.
-    backend: str = "auto"  # equivariant MLP backend: "auto" (fourier where it applies), "fourier" or "escnn"
+    backend: str = "auto"  # equivariant MLP backend: "auto", "fourier", "escnn" (finite groups) or "vector" (continuous)
     eq_encoder: bool = True  # equivariant encoder (False: plain MLP, an ablation)
     eq_dynamics: bool = True  # equivariant latent dynamics
     eq_reward: bool = True  # invariant reward head
     eq_q: bool = True  # invariant twin Q heads
     eq_pi: bool = True  # equivariant policy mean
-    latent_fields: int = 0  # regular fields of the latent (0: round(latent_dim / sqrt(|G|)))
+    latent_fields: int = 0  # regular fields (continuous G: vector channels) of the latent; 0: automatic
     g_augment: bool = False  # also evaluate every planning candidate transformed by each group element
 
     def validate(self) -> None:
         """TD-MPC's checks plus the equivariance options."""
         super().validate()
-        if self.backend not in (*BACKENDS, "auto"):
-            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(BACKENDS)}, auto")
+        if self.backend not in (*ALL_BACKENDS, "auto"):
+            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(ALL_BACKENDS)}, auto")
         if self.latent_fields < 0:
             raise ValueError(f"latent_fields must be >= 0 (0: automatic), got {self.latent_fields}")
         if not isinstance(self.group, str) or not self.group:
@@ -123,7 +141,7 @@ def _is_signed_permutation(m: np.ndarray, atol: float = 1e-6) -> bool:
 
 
 class EqTDMPC(TDMPC):
-    """TD-MPC with G-equivariant components (``agents.make("eq-tdmpc", env, group="D4")``)."""
+    """TD-MPC with G-equivariant components (``agents.make("eq-tdmpc", env, group="D4")``, ``group="O3"``)."""
 
     config_class: ClassVar[type] = EqTDMPCConfig
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = EQ_PRESETS
@@ -161,6 +179,11 @@ class EqTDMPC(TDMPC):
         sym = require_symmetry(self.symmetry, self.obs_dim, self.act_dim, "eq-tdmpc")
         name = resolve_group(sym, c.group)
         c.group = name  # record the resolved group with the run
+        if name in getattr(sym, "continuous_groups", list)():
+            return self._setup_continuous(sym, name)
+        if c.backend == "vector":
+            raise ValueError(f"backend 'vector' is for the continuous groups ({', '.join(sym.continuous_groups())}), "
+                             f"not {name}; finite groups take {', '.join(BACKENDS)} or auto")
         if c.backend == "auto":
             c.backend = "fourier" if fourier_supports(sym, name) else "escnn"  # record the resolved backend too
         if c.backend == "fourier":  # numpy-built group and field representations
@@ -185,14 +208,42 @@ class EqTDMPC(TDMPC):
                     "rho_obs": np.stack([sym.rho_obs(g) for g in mats])}
         return self._eq
 
+    def _setup_continuous(self, sym: Any, name: str) -> dict[str, Any]:
+        """The continuous group's spaces (the ``vector`` backend); g-augmentation needs a finite group."""
+        c = self.config
+        if c.backend == "auto":
+            c.backend = "vector"  # record the resolved backend
+        if c.backend != "vector":
+            raise ValueError(f"backend {c.backend!r} is for finite groups; the continuous group {name} takes "
+                             "backend 'vector' (or 'auto')")
+        if c.g_augment:
+            raise ValueError(f"g_augment evaluates candidates under every element of a finite group; {name} is "
+                             "continuous (use a finite subgroup, e.g. group='O', for g_augment)")
+        spaces = make_continuous_spaces(sym, name, c.latent_dim, c.latent_fields)
+        self._eq = {"name": name, "spaces": spaces, "continuous": True}
+        return self._eq
+
     @property
-    def eq_spaces(self) -> EqSpaces:
-        """The group and representations the agent is built on (escnn's or numpy's, per backend)."""
+    def eq_spaces(self) -> EqSpaces | ContinuousSpaces:
+        """The group and representations the agent is built on (escnn's or numpy's, per backend; the
+        layouts of a continuous group)."""
         return self._setup_equivariance()["spaces"]
 
-    def group_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rho_obs, rho_act, rho_latent) of every element of G (identity first): (|G|, n, n) each."""
+    def continuous_matrices(self, elements: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rho_obs, rho_act, rho_latent) of orthogonal matrices ``elements`` (n, dim, dim) of a continuous G."""
         eq = self._setup_equivariance()
+        if not eq.get("continuous"):
+            raise ValueError(f"continuous_matrices is for a continuous group; {eq['name']} is finite: use group_matrices")
+        sp: ContinuousSpaces = eq["spaces"]
+        return tuple(np.stack([f(g) for g in elements])  # type: ignore[return-value]
+                     for f in (self.symmetry.rho_obs, self.symmetry.rho_act, sp.rho_latent))
+
+    def group_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rho_obs, rho_act, rho_latent) of every element of a finite G (identity first): (|G|, n, n) each."""
+        eq = self._setup_equivariance()
+        if eq.get("continuous"):
+            raise ValueError(f"{eq['name']} is a continuous group: use continuous_matrices(elements) with "
+                             f"elements drawn by env.unwrapped.symmetry.group({eq['name']!r}).sample(n, rng)")
         sp = eq["spaces"]
         lat = np.stack([sp.rho_latent(e) for e in eq["elements"]])
         return eq["rho_obs"], eq["rho_act"], lat
@@ -205,7 +256,7 @@ class EqTDMPC(TDMPC):
         identical to TD-MPC's and a comparison measures the networks only.
         """
         eq = self._setup_equivariance()
-        if all(_is_signed_permutation(m) for m in eq["rho_act"]):
+        if not eq.get("continuous") and all(_is_signed_permutation(m) for m in eq["rho_act"]):
             return BoxGeometry(self.act_dim)
         return FieldGeometry(self.symmetry.act_fields)
 
@@ -218,12 +269,12 @@ class EqTDMPC(TDMPC):
         """
         c = self.config
         eq = self._setup_equivariance()
-        sp: EqSpaces = eq["spaces"]
+        sp = eq["spaces"]
         # Built on the meta device: only the counts are needed (no memory, no orthogonal-init QRs).
         with torch.device("meta"):
             reference = build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, c.latent_dim)
             plain = build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, self._latent_dim())
-        s = math.sqrt(sp.order)
+        s = 1.0 if eq.get("continuous") else math.sqrt(sp.order)
         out: dict[str, dict[str, Any]] = {}
         for key in COMPONENTS:
             ref = count_params(reference[key])
@@ -231,8 +282,11 @@ class EqTDMPC(TDMPC):
                 out[key] = {"equivariant": False, "hidden_fields": (), "tdmpc": ref, "eq_tdmpc": count_params(plain[key])}
                 continue
             kind = COMPONENT_KINDS[key]
-            count = component_count_fn(kind, sp)
-            start = [c.enc_dim / s] if kind == "encoder" else [c.mlp_dim / s, c.mlp_dim / s]
+            if eq.get("continuous"):
+                count, start = continuous_count_fn(kind, sp), start_widths(kind, c.enc_dim, c.mlp_dim)
+            else:
+                count = component_count_fn(kind, sp)
+                start = [c.enc_dim / s] if kind == "encoder" else [c.mlp_dim / s, c.mlp_dim / s]
             hidden = match_hidden_fields(count, ref, start)
             out[key] = {"equivariant": True, "hidden_fields": hidden, "tdmpc": ref, "eq_tdmpc": count(hidden)}
         return out
@@ -248,7 +302,7 @@ class EqTDMPC(TDMPC):
         """Equivariant TOLD components (plain where switched off), parameter counts matched per component."""
         c = self.config
         eq = self._setup_equivariance()
-        sp: EqSpaces = eq["spaces"]
+        sp = eq["spaces"]
         comp_plan = self.component_plan()
         latent_dim = self._latent_dim()
         plain: dict[str, nn.Module] = {}
@@ -256,17 +310,25 @@ class EqTDMPC(TDMPC):
             plain = build_components(self.obs_dim, self.act_dim, c.enc_dim, c.mlp_dim, latent_dim)
         components: dict[str, nn.Module] = {}
         for key, p in comp_plan.items():
-            if p["equivariant"]:
+            if p["equivariant"] and eq.get("continuous"):
+                components[key] = build_continuous_component(COMPONENT_KINDS[key], sp, p["hidden_fields"])
+            elif p["equivariant"]:
                 components[key] = build_component(COMPONENT_KINDS[key], sp, p["hidden_fields"], backend=c.backend)
             else:
                 components[key] = plain[key]
         self.eq_plan = comp_plan
         if logger.isEnabledFor(logging.INFO):
-            lines = [f"eq-tdmpc: group {eq['name']} (|G|={sp.order}), backend {c.backend}, latent "
-                     f"{sp.latent_fields} regular fields = {latent_dim} dims (tdmpc: {c.latent_dim})"]
+            if eq.get("continuous"):
+                head = f"eq-tdmpc: group {eq['name']}, backend {c.backend}, {sp.describe()} (tdmpc: {c.latent_dim})"
+                unit = "widths"
+            else:
+                head = (f"eq-tdmpc: group {eq['name']} (|G|={sp.order}), backend {c.backend}, latent "
+                        f"{sp.latent_fields} regular fields = {latent_dim} dims (tdmpc: {c.latent_dim})")
+                unit = "regular fields"
+            lines = [head]
             for key, p in comp_plan.items():
                 n, ref = count_params(components[key]), p["tdmpc"]
-                desc = f"{list(p['hidden_fields'])} regular fields" if p["equivariant"] else "plain"
+                desc = f"{list(p['hidden_fields'])} {unit}" if p["equivariant"] else "plain"
                 lines.append(f"  {key:<8} tdmpc {ref:>9,d}  eq-tdmpc {n:>9,d}  ({(n - ref) / ref:+.1%})  {desc}")
             logger.info("\n".join(lines))
         return components
