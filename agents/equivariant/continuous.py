@@ -21,9 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.tdmpc.networks import ZA
-
-from .vector_mlp import Layout, VectorMLP, Width, vector_mlp_param_count
+from .vector_mlp import Layout, VectorMLP, VectorPair, Width, vector_mlp_param_count
 
 __all__ = ["ContinuousSpaces", "make_continuous_spaces", "hidden_widths", "start_widths", "continuous_count_fn",
            "build_continuous_component"]
@@ -146,4 +144,4 @@ def build_continuous_component(kind: str, sp: ContinuousSpaces, hidden: Sequence
         with torch.no_grad():
             for p in net.last.parameters():
                 p.zero_()
-    return ZA(net) if kind in ("dynamics", "invariant", "q") else net
+    return VectorPair(net, sp.latent, sp.act) if kind in ("dynamics", "invariant", "q") else net

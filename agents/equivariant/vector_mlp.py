@@ -38,7 +38,7 @@ from torch import Tensor, nn
 
 from .mlp_base import LAYER_NORM_EPS
 
-__all__ = ["Layout", "Width", "GatedLayer", "VectorMLP", "vector_mlp_param_count"]
+__all__ = ["Layout", "Width", "GatedLayer", "VectorMLP", "VectorPair", "Splitter", "vector_mlp_param_count"]
 
 _NORM_EPS = 1e-8  # inside the square root of a norm: finite gradients at 0
 
@@ -195,7 +195,7 @@ def _init(module: nn.Module) -> None:
 
 
 def _norm(x: Tensor) -> Tensor:
-    """(B, d, C) -> (B, C) norms (dim 1: coordinates)."""
+    """(B, d, C) -> (B, C) norms (dim 1: coordinates). Not torch.linalg.vector_norm: many times slower here."""
     return (x * x).sum(1).add(_NORM_EPS).sqrt()
 
 
@@ -282,24 +282,58 @@ class VectorMLP(nn.Module):
             n = layer.n_out
         self.hidden = nn.ModuleList(layers)
         self.last = _LinearOut(self.dim, self.proper, n, out_layout)
-        for name, idx in (("_s_idx", in_layout.s_idx), ("_p_idx", in_layout.p_idx)):
-            self.register_buffer(name, torch.tensor(idx, dtype=torch.long), persistent=False)
-        self.register_buffer("_v_idx", torch.tensor(in_layout.v_idx, dtype=torch.long).reshape(self.dim, -1),
-                             persistent=False)
-        self.register_buffer("_v_sign", torch.tensor(in_layout.v_sign).reshape(self.dim, -1), persistent=False)
+        self.split = Splitter(in_layout)
 
     def forward(self, x: Tensor) -> Tensor:
         """(B, in_size) -> (B, out_size)."""
         if x.shape[-1] != self.in_size:
             raise ValueError(f"expected inputs with last dimension {self.in_size}, got {tuple(x.shape)}")
-        s, p = x[:, self._s_idx], x[:, self._p_idx]
-        v = x[:, self._v_idx] * self._v_sign
+        return self.forward_channels(*self.split(x))
+
+    def forward_channels(self, s: Tensor, p: Tensor, v: Tensor) -> Tensor:
+        """The network on input channels ``s`` (B, S), ``p`` (B, P), ``v`` (B, dim, V): (B, out_size)."""
         for layer in self.hidden:
             s, p, v = layer(s, p, v)
         return self.last(s, p, v)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, proper={self.proper}, in={self.in_size}, out={self.out_size}"
+
+
+class Splitter(nn.Module):
+    """A flat tensor laid out as ``layout`` -> its channels ``(s, p, v)``: views where the layout is a latent's
+    (:meth:`Layout.latent`), else gathers."""
+
+    def __init__(self, layout: Layout) -> None:
+        super().__init__()
+        self.dim, self.n_s, self.n_p, self.n_v = layout.dim, layout.n_s, layout.n_p, layout.n_v
+        self.contiguous = layout == Layout.latent(layout.dim, layout.proper, layout.n_s, layout.n_p, layout.n_v)
+        for name, idx in (("_s_idx", layout.s_idx), ("_p_idx", layout.p_idx)):
+            self.register_buffer(name, torch.tensor(idx, dtype=torch.long), persistent=False)
+        self.register_buffer("_v_idx", torch.tensor(layout.v_idx, dtype=torch.long).reshape(self.dim, -1),
+                             persistent=False)
+        self.register_buffer("_v_sign", torch.tensor(layout.v_sign).reshape(self.dim, -1), persistent=False)
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        if self.contiguous:
+            base = self.n_s + self.n_p
+            return x[:, : self.n_s], x[:, self.n_s : base], x[:, base:].reshape(x.shape[0], self.dim, self.n_v)
+        return x[:, self._s_idx], x[:, self._p_idx], x[:, self._v_idx] * self._v_sign
+
+
+class VectorPair(nn.Module):
+    """A :class:`VectorMLP` on ``concat(z, a)`` called as ``forward(z, a)``, without concatenating the flat
+    tensors: each is split into channels (the latent by views), then the channels are joined."""
+
+    def __init__(self, net: VectorMLP, z_layout: Layout, a_layout: Layout) -> None:
+        super().__init__()
+        if net.in_layout != z_layout.concat(a_layout):
+            raise ValueError("net must take concat(z, a) laid out as z_layout.concat(a_layout)")
+        self.net, self.split_z, self.split_a = net, Splitter(z_layout), Splitter(a_layout)
+
+    def forward(self, z: Tensor, a: Tensor) -> Tensor:
+        (sz, pz, vz), (sa, pa, va) = self.split_z(z), self.split_a(a)
+        return self.net.forward_channels(torch.cat([sz, sa], 1), torch.cat([pz, pa], 1), torch.cat([vz, va], 2))
 
 
 class _LinearOut(nn.Module):
@@ -316,6 +350,8 @@ class _LinearOut(nn.Module):
         perm = torch.empty(out.size, dtype=torch.long)
         perm[torch.tensor(order, dtype=torch.long)] = torch.arange(out.size)
         self.register_buffer("_perm", perm, persistent=False)
+        self.permute = not torch.equal(perm, torch.arange(out.size))  # a latent output is in order
+        self.signed = any(x != 1.0 for row in out.v_sign for x in row)
         # A 2D pseudovector output a = -J v: gather (v_y, v_x) with signs (1, -1) = v_sign of its input.
         self.register_buffer("_v_sign", torch.tensor(out.v_sign).reshape(-1) if out.n_v else torch.zeros(0),
                              persistent=False)
@@ -331,8 +367,10 @@ class _LinearOut(nn.Module):
             out_v = F.linear(v, self.w_v)
             if self.so2:
                 out_v = out_v + F.linear(_quarter_turn(v), self.w_j)
-            parts.append(out_v.reshape(v.shape[0], -1) * self._v_sign)
-        return torch.cat(parts, 1)[:, self._perm]
+            out_v = out_v.reshape(v.shape[0], -1)
+            parts.append(out_v * self._v_sign if self.signed else out_v)
+        out = torch.cat(parts, 1) if len(parts) > 1 else parts[0]
+        return out[:, self._perm] if self.permute else out
 
 
 def _last_shapes(dim: int, proper: bool, n_in: tuple[int, int, int], out: Layout) -> dict[str, tuple[int, ...]]:
