@@ -160,7 +160,7 @@ def cmd_list() -> int:
     print(f"  {'id':36s} {'obs':>4s} {'act':>4s} {'dim':>3s} {'exact':6s} groups")
     for e in spec.env_ids():
         info = spec.env_info(e)
-        groups = ",".join(info["available_groups"])
+        groups = ",".join(info["available_groups"] + info["continuous_groups"])
         print(f"  {e:36s} {info['obs_dim']:4d} {info['act_dim']:4d} {info['dim'] or '-':>3} "
               f"{info['exact_group'] or '-':6s} {groups}")
     print("Algorithms:")

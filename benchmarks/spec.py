@@ -160,9 +160,10 @@ def env_info(env_id: str) -> dict[str, Any]:
         if sym is not None:
             info.update(dim=int(sym.dim), exact_group=str(sym.exact_group),
                         available_groups=tuple(sym.available_groups()),
-                        exact_groups=tuple(sym.exact_groups()))
+                        exact_groups=tuple(sym.exact_groups()),
+                        continuous_groups=tuple(getattr(sym, "continuous_groups", list)()))
         else:
-            info.update(dim=None, exact_group=None, available_groups=(), exact_groups=())
+            info.update(dim=None, exact_group=None, available_groups=(), exact_groups=(), continuous_groups=())
         return info
     finally:
         env.close()
@@ -314,9 +315,10 @@ def check_groups(algos: Sequence[AlgoSpec], envs: Sequence[str]) -> None:
             info = env_info(e)
             if info["dim"] is None:
                 raise SpecError(f"env {e!r} exposes no symmetry, so {a.text!r} cannot run on it")
-            if a.group not in info["available_groups"]:
+            allowed = info["available_groups"] + info["continuous_groups"]
+            if a.group not in allowed:
                 raise SpecError(f"unknown group {a.group!r} for {e} (dim {info['dim']}); "
-                                f"allowed: {', '.join(info['available_groups'])}")
+                                f"allowed: {', '.join(allowed)}")
 
 
 def check_out_dir(path: str | os.PathLike[str]) -> Path:

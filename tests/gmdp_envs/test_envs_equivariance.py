@@ -159,3 +159,29 @@ def test_point_mass_2d_is_not_more_than_d4_symmetric() -> None:
     g = sym.group("C8").elements[1]  # rotation by 45 degrees
     g_obs, _ = _rollout(env, sym.rho_obs(g) @ state, actions @ sym.rho_act(g).T)
     assert np.abs(g_obs - ref_obs @ sym.rho_obs(g).T).max() > 1e-2
+
+
+N_HAAR = 64
+
+
+@pytest.mark.parametrize("env_id", [e for e in gmdp_envs.ENV_IDS if not e.startswith("GMDP/PointMass2D")])
+def test_rollouts_equivariant_under_haar_random_elements(env_id: str) -> None:
+    """The continuous exact group (O(2) / O(3)): the same check at 64 Haar-random elements of it."""
+    env = gym.make(env_id)
+    base = env.unwrapped
+    sym = base.symmetry
+    name = "O3" if sym.dim == 3 else "O2"
+    assert sym.is_exact(name)
+    elements = sym.group(name).sample(N_HAAR, np.random.default_rng(1))
+    rng = np.random.default_rng(0)
+    worst_obs = worst_rew = 0.0
+    for state, actions in _states_and_actions(env_id, env, rng):
+        ref_obs, ref_rew = _rollout(base, state, actions)
+        ok = _reward_boundary_ok(env_id, base, ref_obs)
+        for g in elements:
+            r_obs, r_act = sym.rho_obs(g), sym.rho_act(g)
+            g_obs, g_rew = _rollout(base, r_obs @ state.astype(np.float64), actions @ r_act.T)
+            worst_obs = max(worst_obs, float(np.abs(g_obs - ref_obs @ r_obs.T).max()))
+            worst_rew = max(worst_rew, float(np.abs(g_rew - ref_rew)[ok].max()))
+    print(f"\n{env_id}: {name}, {N_HAAR} Haar-random elements: worst obs error {worst_obs:.2e}, reward {worst_rew:.2e}")
+    assert worst_obs < TOL and worst_rew < TOL
