@@ -53,7 +53,7 @@ test-fast: setup
 # eq-tdmpc sweep with the fourier backend. CI runs it after `make test`.
 NP2_VENV  ?= .venv-numpy2
 NP2_PY    := $(NP2_VENV)/bin/python
-NP2_TESTS := $(addprefix tests/agents/,test_irreps.py test_fourier.py test_eq_networks.py test_eq_agent.py \
+NP2_TESTS := $(addprefix tests/agents/,test_irreps.py test_fourier.py test_eq_networks.py test_eq_agent.py test_eq_continuous.py \
 	test_interface.py test_sac.py) tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_default_backend_needs_no_escnn
 
 $(NP2_VENV)/.installed: pyproject.toml

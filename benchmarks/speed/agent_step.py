@@ -3,6 +3,7 @@
     python -m benchmarks.speed.agent_step --env GMDP/PointMass2D-v0 --presets cpu,paper --groups D4,D8
     python -m benchmarks.speed.agent_step --env GMDP/PointMass3D-1ball-v0 --groups O,I --backends escnn,fourier
     python -m benchmarks.speed.agent_step --env GMDP/PointMass3D-1ball-v0 --groups O --backends fourier --compile
+    python -m benchmarks.speed.agent_step --env GMDP/PointMass3D-1ball-v0 --groups O,I,O3,SO3 --backends auto
 
 Everything runs in one process so that the ratios compare like with like. Each agent first collects
 random transitions (enough for a batch), then the planner runs at its full horizon (the horizon schedule
@@ -136,6 +137,7 @@ def run(env_id: str, presets: list[str], groups: list[str], backends: list[str],
                     timed = _Timed(env_id, algo, preset, {**extra, **ov, **({"compile": True} if compiled else {})})
                     if compiled and not timed.agent.compiled:
                         raise ValueError("this agent does not compile (see the log); it runs eager")
+                    row.backend = getattr(timed.agent.config, "backend", row.backend)  # "auto" resolved
                     counts = timed.agent.param_counts()
                     row.params = counts["total"]
                     row.components = " ".join(f"{k}={v}" for k, v in counts.items() if k != "total")
