@@ -11,7 +11,7 @@ import gmdp_envs
 from gmdp_envs import policy_equivariance
 from gmdp_envs.continuous_groups import ContinuousGroup, continuous_group, continuous_group_names
 from gmdp_envs.group_matrices import GroupMatrices
-from gmdp_envs.groups import FiniteGroup
+from gmdp_envs.point_groups import FiniteGroup
 
 ENV3D, REACHER, ENV2D = "GMDP/PointMass3D-1ball-v0", "GMDP/Reacher-easy-v0", "GMDP/PointMass2D-v0"
 NAMES = ["O3", "SO3", "O2", "SO2"]
