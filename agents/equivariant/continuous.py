@@ -89,7 +89,8 @@ def make_continuous_spaces(symmetry: Any, name: str, latent_dim: int, latent_vec
                             Layout.latent(dim, proper, rest - n_p, n_p, n_v))
 
 
-def _layouts(kind: str, sp: ContinuousSpaces) -> tuple[Layout, Layout]:
+def component_layouts(kind: str, sp: ContinuousSpaces) -> tuple[Layout, Layout]:
+    """The (input, output) field layouts of the TOLD component ``kind`` on the spaces ``sp``."""
     if kind == "encoder":
         return sp.obs, sp.latent
     if kind == "dynamics":
@@ -104,7 +105,7 @@ def _layouts(kind: str, sp: ContinuousSpaces) -> tuple[Layout, Layout]:
 def hidden_widths(kind: str, sp: ContinuousSpaces, hidden: Sequence[int]) -> list[Width]:
     """The channels of each hidden layer of width ``w``: ``w`` scalars, ``w // 2`` vectors (and
     pseudoscalars under O(2)); an invariant head's layers output scalars only."""
-    _layouts(kind, sp)  # validates kind
+    component_layouts(kind, sp)  # validates kind
     pseudo = (not sp.proper) and sp.dim == 2
     out = []
     for i, w in enumerate(int(h) for h in hidden):
@@ -128,7 +129,7 @@ def start_widths(kind: str, enc_dim: int, mlp_dim: int) -> list[float]:
 
 def continuous_count_fn(kind: str, sp: ContinuousSpaces) -> Callable[[Sequence[int]], int]:
     """``hidden widths -> exact parameter count`` of the component of ``kind`` (no network is built)."""
-    rin, rout = _layouts(kind, sp)
+    rin, rout = component_layouts(kind, sp)
     ln = kind == "q"
     return lambda hidden: vector_mlp_param_count(rin, hidden_widths(kind, sp, hidden), rout, ln)
 
@@ -138,7 +139,7 @@ def build_continuous_component(kind: str, sp: ContinuousSpaces, hidden: Sequence
 
     Reward and Q start at exactly 0 (their last layer zeroed, as TD-MPC does).
     """
-    rin, rout = _layouts(kind, sp)
+    rin, rout = component_layouts(kind, sp)
     net = VectorMLP(rin, hidden_widths(kind, sp, hidden), rout, first_layer_norm_tanh=kind == "q")
     if kind in ("invariant", "q"):
         with torch.no_grad():

@@ -80,14 +80,14 @@ class _E3nnMLP(nn.Module):
 
 def use_e3nn(agent: Any) -> Any:
     """Swap e3nn twins of every component into an eq-tdmpc:O3 agent (new optimizers and target)."""
-    from agents.equivariant.continuous import _layouts, hidden_widths
+    from agents.equivariant.continuous import component_layouts, hidden_widths
     from agents.tdmpc.networks import TOLD, ZA
 
     sp = agent.eq_spaces
     comps = {}
     for key, p in agent.eq_plan.items():
         kind = {"q1": "q", "q2": "q", "reward": "invariant"}.get(key, key)
-        rin, rout = _layouts(kind, sp)
+        rin, rout = component_layouts(kind, sp)
         net = _E3nnMLP(rin, hidden_widths(kind, sp, p["hidden_fields"]), rout, kind == "q")
         if kind in ("invariant", "q"):
             with torch.no_grad():
