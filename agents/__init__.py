@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import importlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 
@@ -113,7 +113,8 @@ def make_config(name: str, preset: str = DEFAULT_PRESET, seed: int = 0, **overri
     return config
 
 
-def load(path: str | Path, env: gym.Env | None = None, device: str | None = None) -> Agent:
+def load(path: str | Path, env: gym.Env | None = None, device: str | None = None, *,
+         check: Callable[[dict[str, Any], Any], None] | None = None) -> Agent:
     """Load an agent saved with ``agent.save(path)``, with its complete training state.
 
     ``env``: the env to build the agent for; its next ``learn(env, ...)`` continues the saved episode in it
@@ -121,11 +122,15 @@ def load(path: str | Path, env: gym.Env | None = None, device: str | None = None
     the env the agent was saved with is made by its registered id and ``gym.make`` kwargs to read its spaces
     and symmetry, then closed; its id must be registered in this process (``import gmdp_envs`` for GMDP).
     ``device``: where the networks go (``"cpu"``, ``"cuda:0"``); None: the saved config's device.
+    ``check``: called with the checked entries and the config they restore, before anything is built, to
+    refuse a valid checkpoint that is not the one wanted (``gmdp-bench``: one of another run) with a
+    CheckpointError.
 
     Loading runs no code from the file (see ``agents.checkpoint``). Raises FileNotFoundError for a missing
     file and ``agents.checkpoint.CheckpointError`` (a ValueError, one line naming the file) for a file that
-    is unreadable, holds anything but tensors and plain data, is not a checkpoint of the current layout,
-    or (without ``env``) names an env that cannot be made here.
+    is unreadable, holds anything but tensors and plain data, non-finite numbers or tensors that are not
+    dense, is not a checkpoint of the current layout, holds entries that do not fit its config and env
+    (counters, buffer shapes, RNG states), or (without ``env``) names an env that cannot be made here.
     """
     from agents.checkpoint import CheckpointError, check_layout, make_saved_env, read
 
@@ -143,6 +148,10 @@ def load(path: str | Path, env: gym.Env | None = None, device: str | None = None
     if made:
         env = make_saved_env(ckpt, path)
     try:
+        if check is not None:
+            from agents.config import config_from_dict
+
+            check(ckpt, config_from_dict(cls.config_class, ckpt["config"]))
         return cls._from_checkpoint(ckpt, env)
     except CheckpointError:
         raise

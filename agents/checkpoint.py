@@ -9,19 +9,23 @@ one-line :class:`CheckpointError` that names the file and the entry, before any 
 
 from __future__ import annotations
 
+import math
 import pickle
 import pickletools
+import re
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 
 from agents.atomic import atomic_write
 
-__all__ = ["CheckpointError", "UnreadableCheckpoint", "write", "read", "check_plain", "check_layout", "env_entry", "make_saved_env"]
+__all__ = ["CheckpointError", "UnreadableCheckpoint", "write", "read", "check_plain", "check_values", "check_layout",
+           "check_bit_generator_state", "check_counters", "env_entry", "make_saved_env"]
 
 _PLAIN = (str, int, float, bool, type(None))
 _ALLOWED = "tensors, numbers, strings, bools, None, and lists, tuples and dicts of those"
@@ -67,6 +71,71 @@ def check_plain(obj: Any, path: str | Path) -> None:
     if bad is not None:
         raise CheckpointError(f"{path}: refused: entry '{bad[0]}' holds {bad[1]}; a checkpoint holds only "
                               f"{_ALLOWED}")
+
+
+def _value_problem(obj: Any) -> tuple[str, str] | None:
+    """(entry path, what is wrong) of the first non-finite number, or tensor that views more memory than its
+    storage holds (stride tricks: an expanded 20000 x 20000 view of one number), of plain data ``obj``."""
+    todo: list[tuple[str, Any]] = [("", obj)]
+    seen: set[int] = set()
+    while todo:
+        where, obj = todo.pop()
+        if type(obj) is float and not math.isfinite(obj):
+            return where, f"is {obj}, not a finite number"
+        if type(obj) is torch.Tensor:
+            if obj.numel() and (any(st == 0 and n > 1 for st, n in zip(obj.stride(), obj.shape))
+                                or obj.numel() * obj.element_size() > obj.untyped_storage().nbytes()):
+                return where, (f"is a {tuple(obj.shape)} view of {obj.untyped_storage().nbytes():,} bytes "
+                               "(its elements overlap); a checkpoint holds dense tensors")
+            if (obj.is_floating_point() or obj.is_complex()) and not bool(torch.isfinite(obj).all()):
+                return where, "is a tensor holding NaN or infinite values"
+        elif isinstance(obj, (list, tuple, dict)) and id(obj) not in seen:
+            seen.add(id(obj))
+            if isinstance(obj, dict):
+                todo.extend(reversed([(f"{where}.{k}" if where else str(k), v) for k, v in obj.items()]))
+            else:
+                todo.extend(reversed([(f"{where}[{i}]", v) for i, v in enumerate(obj)]))
+    return None
+
+
+def check_values(ckpt: Mapping[str, Any], path: str | Path) -> None:
+    """Raise CheckpointError naming the first entry of the plain data ``ckpt`` that holds a non-finite number
+    (NaN returns, ``lr = inf``) or a tensor that is not dense. What training writes is always finite (a
+    non-finite loss fails the run before its save), and dense, so the loaded state takes no more memory
+    than the file."""
+    bad = _value_problem(ckpt)
+    if bad is not None:
+        raise CheckpointError(f"{path}: refused: entry '{bad[0] or '(top level)'}' {bad[1]}")
+
+
+#: numpy bit generators whose states a checkpoint may hold (an env's, an action space's).
+_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+
+
+def check_bit_generator_state(state: Any, entry: str) -> None:
+    """Raise ValueError unless ``state`` is None or a state numpy's bit generator of that name takes (tried
+    on a throwaway generator: nothing else is touched), so that a damaged one fails on load, not in learn."""
+    if state is None:
+        return
+    name = state.get("bit_generator") if isinstance(state, dict) else None
+    if name not in _BIT_GENERATORS:
+        raise ValueError(f"entry '{entry}' is not a numpy bit generator state (bit_generator {name!r}; "
+                         f"allowed: {', '.join(_BIT_GENERATORS)})")
+    try:
+        getattr(np.random, name)().state = state
+    except (TypeError, ValueError, KeyError, OverflowError) as e:
+        raise ValueError(f"entry '{entry}' is not a {name} state ({type(e).__name__}: {e})") from None
+
+
+def check_counters(counters: Any, entry: str, names: tuple[str, ...]) -> dict[str, int]:
+    """``counters`` if it is a dict of exactly ``names``, each an int >= 0; else ValueError."""
+    if not isinstance(counters, dict) or set(counters) != set(names):
+        have = sorted(map(str, counters)) if isinstance(counters, dict) else type(counters).__name__
+        raise ValueError(f"entry '{entry}' holds {have}, expected {sorted(names)}")
+    for k in names:
+        if type(counters[k]) is not int or counters[k] < 0:
+            raise ValueError(f"entry '{entry}.{k}' is {counters[k]!r}, expected an integer >= 0")
+    return counters
 
 
 def write(state: Mapping[str, Any], path: str | Path) -> None:
@@ -158,18 +227,32 @@ def _tainted_entries(pkl: bytes, unsafe: set[str]) -> list[tuple[str, str]]:
     return found
 
 
+def _object_pickle(path: Path) -> bytes:
+    """The pickle of a checkpoint's object: ``data.pkl`` of torch's zip format, or the fourth pickle of its
+    legacy format (after the magic number, the protocol version and the system info)."""
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as z:
+            (pkl,) = [n for n in z.namelist() if n.endswith("/data.pkl") and n.count("/") == 1]
+            return z.read(pkl)
+    with open(path, "rb") as f:
+        for _ in range(3):
+            for _ in pickletools.genops(f):  # reads opcodes up to the pickle's STOP, runs nothing
+                pass
+        return f.read()
+
+
 def _refusal(path: Path, error: Exception) -> CheckpointError:
     """The one-line error for a file torch's restricted unpickler refused, naming the entry if it can."""
     try:
         unsafe = set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
     except Exception:  # opcodes torch's unpickler does not implement at all: no names to report
         unsafe = set()
+    # torch's legacy (non-zip) format is read by the same restricted unpickler, which names what it refused.
+    unsafe |= set(re.findall(r"GLOBAL (\S+) was not an allowed global", str(error)))
     entries: list[tuple[str, str]] = []
     try:
-        with zipfile.ZipFile(path) as z:
-            (pkl,) = [n for n in z.namelist() if n.endswith("/data.pkl") and n.count("/") == 1]
-            entries = _tainted_entries(z.read(pkl), unsafe)
-    except Exception:  # not a zip, damaged, no data.pkl: report without the entry
+        entries = _tainted_entries(_object_pickle(path), unsafe)
+    except Exception:  # damaged, no data.pkl: report without the entry
         entries = []
     tail = f"a checkpoint holds only {_ALLOWED}, and loading one runs no code from it"
     if entries:
@@ -180,6 +263,9 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
         return CheckpointError(f"{path}: refused: it holds pickled objects ({', '.join(sorted(unsafe))}); {tail}")
     reason = str(error).split("WeightsUnpickler error:", 1)[-1]
     reason = next((ln.strip() for ln in reason.splitlines() if ln.strip()), type(error).__name__)[:200]
+    if re.search(r"Unsupported (global|operand)|is blocked|unrecognized function", reason):
+        return CheckpointError(f"{path}: refused: torch's restricted unpickler refuses what it holds ({reason}); "
+                               f"{tail}")
     return UnreadableCheckpoint(f"{path}: not a readable checkpoint (torch's restricted unpickler: {reason})")
 
 
@@ -202,6 +288,7 @@ def read(path: str | Path) -> dict[str, Any]:
         raise UnreadableCheckpoint(f"{path}: not an agent checkpoint (it holds a {type(ckpt).__name__}, "
                                    "not a dict)")
     check_plain(ckpt, path)
+    check_values(ckpt, path)
     return ckpt
 
 

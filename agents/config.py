@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -32,9 +34,22 @@ class RunConfig:
     device: str = "cpu"  # torch device of the networks: "cpu" or "cuda[:N]"
 
     def validate(self) -> None:
-        """Raise ValueError for a device torch cannot name."""
-        if self.device != "cpu" and not self.device.startswith("cuda"):
+        """Raise ValueError for a float field that is not finite (``lr=nan``, ``lr=inf``) and for a device torch
+        cannot name or this machine does not have."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{f.name} must be a finite number, got {value}")
+        if self.device != "cpu" and not re.fullmatch(r"cuda(:\d+)?", self.device):
             raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+        if self.device != "cpu":
+            import torch  # only for a cuda device: resolving a cpu config imports nothing
+
+            n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+            index = int(self.device.partition(":")[2] or 0)
+            if index >= n:
+                raise ValueError(f"device {self.device!r} is not available here ({n} CUDA devices); allowed: "
+                                 + ", ".join(["cpu", *(f"cuda:{i}" for i in range(n))]))
 
 
 def field_names(config_cls: type) -> list[str]:

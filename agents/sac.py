@@ -368,13 +368,22 @@ class SAC:
                     raise ValueError(f"entry 'sb3_tensors.{name}' has shape {tuple(saved.shape)}, "
                                      f"expected {tuple(target.shape)}")
                 target.copy_(saved)  # in place: the entropy optimizer holds this very tensor
-        cnt = ckpt["counters"]
-        _check_names("counters", cnt, ["num_timesteps", "n_updates", "episode_num"])
+        cnt = checkpoint.check_counters(ckpt["counters"], "counters", ("num_timesteps", "n_updates", "episode_num"))
         m.num_timesteps, m._n_updates = int(cnt["num_timesteps"]), int(cnt["n_updates"])
         m._episode_num = int(cnt["episode_num"])
         _load_buffer_state(m.replay_buffer, ckpt["replay_buffer"])
+        buf = m.replay_buffer  # one transition per timestep (one env): the buffer's rows follow the counter
+        if buf.pos != m.num_timesteps % buf.buffer_size or buf.full != (m.num_timesteps >= buf.buffer_size):
+            raise ValueError(f"entry 'replay_buffer': pos={buf.pos}, full={buf.full} do not fit num_timesteps "
+                             f"{m.num_timesteps:,} in a buffer of {buf.buffer_size:,} rows")
+        checkpoint.check_bit_generator_state(ckpt["action_space_rng"], "action_space_rng")
         m.action_space.np_random.bit_generator.state = ckpt["action_space_rng"]
         _check_names("episode", ckpt["episode"], agent._episode)
+        ep = ckpt["episode"]
+        checkpoint.check_bit_generator_state(ep["env_rng_state"], "episode.env_rng_state")
+        if ep["obs"] is not None and (type(ep["obs"]) is not torch.Tensor or tuple(ep["obs"].shape) != (agent.obs_dim,)):
+            raise ValueError(f"entry 'episode.obs' is {getattr(ep['obs'], 'shape', type(ep['obs']).__name__)}, "
+                             f"expected a tensor of shape ({agent.obs_dim},)")
         caller = _global_rng_state()
         try:
             _set_global_rng_state(ckpt["rng"])  # a damaged RNG state fails here, not in a later learn()

@@ -142,6 +142,7 @@ class Trainer:
         self.action_repeat = int(action_repeat)
         self.seed = int(seed)  # seeds the first reset of the first training episode
         self.max_episode_steps = max_episode_steps(env)
+        self.obs_shape = tuple(env.observation_space.shape)
         self.env_steps = 0  # environment steps trained (counting action repeat)
         self.agent_steps = 0  # agent steps (one action each): the unit of an algorithm's schedules
         self.episode_index = 0  # training episodes finished
@@ -242,7 +243,25 @@ class Trainer:
                 "ep_return": self.ep_return, "env_rng_state": self.env_rng_state, "env_snapshot": self.env_snapshot}
 
     def load(self, counters: dict[str, Any], episode: dict[str, Any]) -> None:
-        """Restore :meth:`counters` and :meth:`episode`; the next ``learn`` puts the episode back into its env."""
+        """Restore :meth:`counters` and :meth:`episode`; the next ``learn`` puts the episode back into its env.
+
+        Raises ValueError for values that do not fit together or this env, before anything is restored."""
+        from agents.checkpoint import check_bit_generator_state, check_counters
+
+        check_counters({k: counters.get(k) for k in ("env_steps", "agent_steps", "episode_index")},
+                       "counters", ("env_steps", "agent_steps", "episode_index"))
+        n, k = counters["env_steps"], counters["agent_steps"]
+        if not k <= n <= k * self.action_repeat:  # each agent step takes 1 to action_repeat env steps
+            raise ValueError(f"entry 'counters': env_steps {n:,} do not fit agent_steps {k:,} at action_repeat "
+                             f"{self.action_repeat}")
+        obs, ep_step = episode.get("obs"), episode.get("ep_step")
+        if obs is not None and (type(obs) is not torch.Tensor or tuple(obs.shape) != self.obs_shape):
+            raise ValueError(f"entry 'episode.obs' is {getattr(obs, 'shape', type(obs).__name__)}, expected a "
+                             f"tensor of shape {self.obs_shape}")
+        if type(ep_step) is not int or not 0 <= ep_step <= min(n, self.max_episode_steps):
+            raise ValueError(f"entry 'episode.ep_step' is {ep_step!r}, expected an integer in [0, "
+                             f"{min(n, self.max_episode_steps)}]")
+        check_bit_generator_state(episode.get("env_rng_state"), "episode.env_rng_state")
         self.env_steps, self.agent_steps = int(counters["env_steps"]), int(counters["agent_steps"])
         self.episode_index = int(counters["episode_index"])
         self.obs = None if episode["obs"] is None else episode["obs"].numpy().astype(np.float32)

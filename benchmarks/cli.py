@@ -136,8 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
             ("report", "markdown tables per env: per algorithm, IQM per evaluation, per run",
              "Final score with 95% CI, IQM, steps to 80% of the best final score, wall time, steps/s and "
              "parameter counts; the IQM with its 95% CI at each evaluation (the numbers of the curve "
-             "figure); then one row per run (status, last evaluation, wall time, steps/s); printed "
-             "and written.", "FILE", "markdown file (default DIR/report.md)")):
+             "figure); then one row per run (status, last evaluation, wall time, steps/s); printed, "
+             "and written with --out.", "FILE", "markdown file to write it to (default: printed only)")):
         cmd = sub.add_parser(name, help=help_, description=description)
         cmd.add_argument("dir", metavar="DIR")
         cmd.add_argument("--out", metavar=out, help=out_help)
@@ -306,35 +306,45 @@ def cmd_plot(a: argparse.Namespace) -> int:
     """Write the rliable figures."""
     from benchmarks.plots import make_plots
 
+    from benchmarks.spec import check_out_dir
+
     try:
         root = _existing_dir(a.dir)
-        out = Path(a.out) if a.out else root / "plots"
+        out = check_out_dir(a.out if a.out is not None else root / "plots")
         envs = [e.strip() for e in a.envs.split(",") if e.strip()] if a.envs is not None else None
         if envs == []:
             raise ValueError(f"--envs {a.envs!r} names no env")
         paths = make_plots(root, out, reps=a.reps, seed=a.seed, envs=envs)
     except (SpecError, ValueError) as e:
         return _fail(str(e).splitlines()[0])
+    except OSError as e:  # a disk that fills up, a folder made read-only meanwhile
+        return _fail(f"cannot write the figures into {out}: {e.strerror or e}")
     for p in paths:
         print(p)
     return EXIT_OK
 
 
 def cmd_report(a: argparse.Namespace) -> int:
-    """Print the markdown report and write it to a file."""
+    """Print the markdown report, and with --out write it to that file (the store is only read)."""
     from benchmarks.report import render
+    from benchmarks.spec import check_out_file
     from benchmarks.store import atomic_write_text
 
     try:
         root = _existing_dir(a.dir)
+        out = check_out_file(a.out) if a.out is not None else None
         text = render(root, reps=a.reps, seed=a.seed)
     except (SpecError, ValueError) as e:
         return _fail(str(e).splitlines()[0])
-    out = Path(a.out) if a.out else root / "report.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, text + "\n")
+    if out is not None:
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(out, text + "\n")
+        except OSError as e:
+            return _fail(f"cannot write the report to {out}: {e.strerror or e}")
     print(text)
-    print(f"(written to {out})", file=sys.stderr)
+    if out is not None:
+        print(f"(written to {out})", file=sys.stderr)
     return EXIT_OK
 
 

@@ -127,8 +127,17 @@ class SweepProgress:
             self.overall.close()
 
 
-def _outcome_from_store(spec: RunSpec, root: Path, exitcode: int | None) -> dict[str, Any]:
-    """Result of a finished worker, from run.json; a worker that died by a signal is recorded failed."""
+def _attempts(files: RunFiles) -> int:
+    """The attempts run.json records (0: none, or unreadable: the worker reports that)."""
+    try:
+        return int((files.read_meta() or {}).get("attempts", 0))
+    except DamagedRun:
+        return 0
+
+
+def _outcome_from_store(spec: RunSpec, root: Path, exitcode: int | None, attempts_before: int = 0) -> dict[str, Any]:
+    """Result of a finished worker, from run.json; a worker that died by a signal, or before it recorded
+    its attempt (run.json's ``attempts`` still ``attempts_before``), is recorded failed."""
     files = RunFiles(root / spec.run_id)
     if exitcode == 3:
         return {"run_id": spec.run_id, "status": LOCKED, "error": "locked by another process", "env_steps": None}
@@ -140,21 +149,26 @@ def _outcome_from_store(spec: RunSpec, root: Path, exitcode: int | None) -> dict
     except DamagedRun as e:  # the worker left it alone (exit code 5), or it was damaged meanwhile
         return {"run_id": spec.run_id, "status": DAMAGED, "error": str(e), "env_steps": None}
     status = meta.get("status")
-    if exitcode in (0, 1) and status in (DONE, FAILED):
+    recorded = int(meta.get("attempts", 0)) > attempts_before  # else run.json is an earlier attempt's
+    if exitcode in (0, 1) and status in (DONE, FAILED) and recorded:
         err = (meta.get("error") or {}).get("message") if status == FAILED else None
         return {"run_id": spec.run_id, "status": status, "error": err, "env_steps": meta.get("env_steps")}
     why = (f"worker process killed by signal {-exitcode}" if exitcode is not None and exitcode < 0
            else f"worker process exited with code {exitcode}")
-    _record_crash(files, why)
+    if not recorded:
+        why += " before it recorded its attempt"
+    _record_crash(files, why, attempts_before if not recorded else None)
     return {"run_id": spec.run_id, "status": FAILED, "error": why, "env_steps": meta.get("env_steps")}
 
 
-def _record_crash(files: RunFiles, why: str) -> None:
-    """Mark a run failed after its worker died (only if nobody else holds it now)."""
+def _record_crash(files: RunFiles, why: str, attempts_before: int | None = None) -> None:
+    """Mark a run failed after its worker died (only if nobody else holds it now), also one that run.json
+    records as done when the worker died before recording its attempt (``attempts_before`` given)."""
     try:
         with RunLock(files.dir):
             meta = files.read_meta() or {}
-            if meta.get("status") in ("running", "pending", None):
+            if meta.get("status") in ("running", "pending", None) or (
+                    attempts_before is not None and meta and meta.get("status") != FAILED):
                 meta.update(status="failed", error={"type": "WorkerDied", "message": why, "traceback": ""})
                 files.write_meta(meta)
     except (RunLocked, FileNotFoundError, DamagedRun):  # held by another process, gone, or unreadable
@@ -172,11 +186,13 @@ def run_local(specs: Sequence[RunSpec], root: Path, workers: int = 1,
     pending = list(specs)
     active: dict[str, tuple[Any, RunSpec]] = {}
     results: list[dict[str, Any]] = []
+    attempts: dict[str, int] = {}  # run.json's attempts when its worker started
     try:
         while pending or active:
             while pending and len(active) < workers:
                 spec = pending.pop(0)
                 p = ctx.Process(target=_proc_entry, args=(spec, str(root)), name=f"gmdp-run-{spec.run_id}")
+                attempts[spec.run_id] = _attempts(RunFiles(root / spec.run_id))
                 p.start()
                 active[spec.run_id] = (p, spec)
                 if progress:
@@ -187,7 +203,7 @@ def run_local(specs: Sequence[RunSpec], root: Path, workers: int = 1,
             for rid, (p, spec) in list(active.items()):
                 if p.exitcode is not None:
                     p.join()
-                    res = _outcome_from_store(spec, root, p.exitcode)
+                    res = _outcome_from_store(spec, root, p.exitcode, attempts[rid])
                     results.append(res)
                     del active[rid]
                     if progress:

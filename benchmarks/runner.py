@@ -29,7 +29,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from agents.interface import Agent
-from benchmarks import calibration
+from benchmarks import calibration, run_files
 from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.spec import RunSpec
 from benchmarks.store import DAMAGED, DamagedRun, RunFiles, RunLock, RunLocked
@@ -156,18 +156,26 @@ def _save_checkpoint(agent: Agent, files: RunFiles) -> None:
     os.replace(tmp, path)
 
 
-def _resume(files: RunFiles, env: Any) -> tuple[Agent | None, str | None]:
+def _resume(files: RunFiles, env: Any, spec: RunSpec, meta: dict[str, Any]) -> tuple[Agent | None, str | None]:
     """The agent of the run's newest readable checkpoint (None: there is none), and a note when that is not
     ``checkpoint.pt``. A damaged ``checkpoint.pt`` is renamed ``checkpoint.damaged.pt`` (kept for a look,
-    and out of the way of the next save); a refused one (``CheckpointError``) is never skipped."""
+    and out of the way of the next save) once the previous one has loaded; a refused one
+    (``CheckpointError``: what it holds, or not one of this run: :func:`run_files.check_checkpoint_of_run`)
+    is never skipped."""
     import agents
     from agents.checkpoint import UnreadableCheckpoint
+
+    def load(p: Path) -> Agent:
+        agent = agents.load(p, env, check=lambda ckpt, config: run_files.check_checkpoint_of_run(
+            ckpt, config, p, spec))
+        run_files.check_checkpoint_step(agent, p, spec, meta)
+        return agent
 
     path, prev = files.checkpoint_path, files.previous_checkpoint_path
     damage = None
     if path.exists():
         try:
-            return agents.load(path, env), None
+            return load(path), None
         except UnreadableCheckpoint as e:
             damage = e
     if not prev.exists():
@@ -176,7 +184,7 @@ def _resume(files: RunFiles, env: Any) -> tuple[Agent | None, str | None]:
         raise DamagedRun(f"{damage}; there is no earlier checkpoint to resume from: to restart the run from "
                          f"scratch, move {files.dir} away (or delete it) and run the same command again")
     try:
-        agent = agents.load(prev, env)
+        agent = load(prev)
     except UnreadableCheckpoint as e:
         raise DamagedRun(f"{damage or f'{path}: missing'}, and {e}: to restart the run from scratch, move "
                          f"{files.dir} away (or delete it) and run the same command again") from None
@@ -230,11 +238,17 @@ def _base_meta(spec: RunSpec) -> dict[str, Any]:
 
 def _execute_locked(spec: RunSpec, files: RunFiles,
                     on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
+    leftovers = run_files.remove_leftover_temps(files.dir)  # under the lock: a killed save's, nobody's now
+    if leftovers:
+        logger.warning("%s: removed %d temporary files of a killed save: %s", spec.run_id, len(leftovers),
+                       ", ".join(f"{name} ({size:,} bytes)" for name, size in leftovers))
     try:
         files.check()
+        meta = files.read_meta() or _base_meta(spec)
+        if (mismatch := run_files.meta_mismatch(meta, spec)) is not None:
+            raise DamagedRun(f"{files.meta_path}: damaged ({mismatch})")
     except DamagedRun as e:  # left as it is: status, plot and report show it too
         return {"run_id": spec.run_id, "status": DAMAGED, "error": str(e), "env_steps": None}
-    meta = files.read_meta() or _base_meta(spec)
     if is_done(files, spec.steps):
         return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": meta["env_steps"]}
     # The protocol may be extended (more --steps) but the eval cadence of a run is fixed at its start.
@@ -246,6 +260,9 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         history[-1]["outcome"] = "killed (its work after its last checkpoint is not counted)"
     history.append({"attempt": meta["attempts"], "started_at": _now(), "resumed_from": None,
                     "host": socket.gethostname()})
+    if leftovers:
+        history[-1]["leftovers"] = (f"removed {len(leftovers)} temporary files of a killed save: "
+                                    + ", ".join(f"{name} ({size:,} bytes)" for name, size in leftovers))
     files.write_meta(meta)
     timings = meta.setdefault("timings", {})
     for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s", "lost_s"):
@@ -306,7 +323,7 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                        calibration=calibration.measure())
         env = gym.make(spec.env)
         eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
-        agent, note = _resume(files, env)
+        agent, note = _resume(files, env, spec, meta)
         resumed = agent is not None
         if not resumed and int(meta.get("env_steps", 0) or 0) > 0:  # e.g. the run's folder copied without them
             note = f"no checkpoint of its {meta['env_steps']} env steps: trained again from zero"
@@ -323,10 +340,11 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                     env_spec=_env_spec(env), versions=attempt["versions"], git=attempt["git"],
                     host=attempt["host"], calibration=attempt["calibration"], env_steps=step,
                     max_return=max_return(env))
-        files.write_meta(meta)
         # Rows logged after the checkpoint belong to a chunk (or an attempt) that died before saving: redone.
+        # Dropped before run.json counts the step, so that no evaluation is ever past run.json's env steps.
         files.put_train([], after_step=step)
         files.drop_eval_after(step)
+        files.write_meta(meta)
         if step > 0 and step not in files.eval_steps():
             # Killed between checkpoint and eval rows: the eval of that checkpoint is still owed.
             _evaluate(agent, eval_env, spec, files, step, meta, timings, progress, tick_total)

@@ -319,21 +319,46 @@ def check_groups(algos: Sequence[AlgoSpec], envs: Sequence[str]) -> None:
                                 f"allowed: {', '.join(info['available_groups'])}")
 
 
+def _creatable(path: str | os.PathLike[str], p: Path) -> None:
+    """The nearest existing folder above ``p`` is a directory this process may write into."""
+    probe = p.parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise SpecError(f"--out {str(path)!r} cannot be created: {str(probe)!r} is not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise SpecError(f"--out {str(path)!r} is not writable ({str(probe)!r} denies writing)")
+
+
+def _given(path: str | os.PathLike[str]) -> Path:
+    if not str(path).strip():  # Path("") is the current directory
+        raise SpecError("--out is empty; give a path")
+    return Path(path).expanduser().absolute()
+
+
 def check_out_dir(path: str | os.PathLike[str]) -> Path:
     """``--out`` must be a directory or creatable as one, and writable; nothing is created here."""
-    p = Path(path).expanduser().absolute()
+    p = _given(path)
     if p.exists():
         if not p.is_dir():
             raise SpecError(f"--out {str(path)!r} exists and is not a directory")
-        probe = p
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise SpecError(f"--out {str(path)!r} is not writable ({str(p)!r} denies writing)")
     else:
-        probe = p.parent
-        while not probe.exists():
-            probe = probe.parent
-        if not probe.is_dir():
-            raise SpecError(f"--out {str(path)!r} cannot be created: {str(probe)!r} is not a directory")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise SpecError(f"--out {str(path)!r} is not writable ({str(probe)!r} denies writing)")
+        _creatable(path, p)
+    return p
+
+
+def check_out_file(path: str | os.PathLike[str]) -> Path:
+    """``--out`` of a file: not a directory, and writable or creatable; nothing is created here."""
+    p = _given(path)
+    if p.is_dir():
+        raise SpecError(f"--out {str(path)!r} is a directory; give a file name, e.g. {str(Path(path) / 'report.md')!r}")
+    if p.exists():
+        if not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK | os.X_OK):
+            raise SpecError(f"--out {str(path)!r} is not writable")
+    else:
+        _creatable(path, p)
     return p
 
 

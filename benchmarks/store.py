@@ -26,6 +26,7 @@ import datetime as _dt
 import errno
 import fcntl
 import hashlib
+import io
 import json
 import logging
 import math
@@ -33,12 +34,13 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
 from agents.atomic import atomic_write
+from benchmarks import run_files
 
 logger = logging.getLogger(__name__)
 
@@ -113,7 +115,7 @@ def read_json(path: str | os.PathLike[str]) -> dict[str, Any] | None:
         return None
 
 
-def read_csv(path: str | os.PathLike[str], columns: Sequence[str] = ()) -> pd.DataFrame:
+def read_csv(path: str | os.PathLike[str] | io.BytesIO, columns: Sequence[str] = ()) -> pd.DataFrame:
     """Read a CSV; an empty frame with ``columns`` if the file does not exist or is empty.
 
     Floats are parsed exactly (``round_trip``): pandas' default parser can be one ulp off, and the store
@@ -232,14 +234,23 @@ class RunFiles:
             meta = read_json(self.meta_path)
         except (ValueError, OSError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
             raise _damaged(self.meta_path, e) from None
-        if meta is not None and not isinstance(meta, dict):
-            raise DamagedRun(f"{self.meta_path}: damaged (holds a JSON {type(meta).__name__}, not an object)")
-        return meta
+        if meta is None:
+            return None
+        try:
+            return run_files.check_meta(meta, self.dir)
+        except run_files.Invalid as e:
+            raise DamagedRun(f"{self.meta_path}: damaged ({e})") from None
 
     def check(self) -> None:
-        """Raise :class:`DamagedRun` for the first of run.json, eval.csv and train.csv that cannot be read."""
-        self.read_meta()
-        self.read_eval()
+        """Raise :class:`DamagedRun` for the first of run.json, eval.csv and train.csv that cannot be read
+        or does not pass its validator (:mod:`benchmarks.run_files`), also where eval.csv and run.json disagree."""
+        meta = self.read_meta()
+        ev = self.read_eval()
+        if meta is not None:
+            try:
+                run_files.check_eval_of_meta(ev, meta)
+            except run_files.Invalid as e:
+                raise DamagedRun(f"{self.eval_path}: damaged ({e})") from None
         self.read_train()
 
     def write_meta(self, meta: Mapping[str, Any]) -> None:
@@ -248,7 +259,7 @@ class RunFiles:
 
     def read_eval(self) -> pd.DataFrame:
         """eval.csv (empty frame with the eval columns if absent); :class:`DamagedRun` if unreadable."""
-        return _read_table(self.eval_path, EVAL_COLUMNS, EVAL_COLUMNS[:3])
+        return _read_table(self.eval_path, EVAL_COLUMNS, run_files.check_eval)
 
     def put_eval(self, env_step: int, returns: Sequence[float], wall_time: float,
                  probe: Mapping[str, Any] | None = None, elapsed_s: float | None = None) -> None:
@@ -285,7 +296,7 @@ class RunFiles:
 
     def read_train(self) -> pd.DataFrame:
         """train.csv (empty frame if absent); :class:`DamagedRun` if unreadable."""
-        return _read_table(self.train_path, ("env_step",), ("env_step",))
+        return _read_table(self.train_path, ("env_step",), run_files.check_train)
 
     def put_train(self, rows: Sequence[Mapping[str, Any]], after_step: int) -> None:
         """Append ``rows`` to train.csv, first dropping rows logged after ``after_step``.
@@ -319,19 +330,23 @@ def _damaged(path: Path, error: BaseException) -> DamagedRun:
     return DamagedRun(f"{path}: damaged ({type(error).__name__}: {line})")
 
 
-def _read_table(path: Path, columns: Sequence[str], numeric: Sequence[str]) -> pd.DataFrame:
-    """A CSV of the store; :class:`DamagedRun` unless it parses and its ``numeric`` columns are complete
-    numbers (a cut-off last line leaves a gap there)."""
+def _read_table(path: Path, columns: Sequence[str],
+                check: Callable[[pd.DataFrame], pd.DataFrame]) -> pd.DataFrame:
+    """A CSV of the store; :class:`DamagedRun` unless it is whole, parses and passes ``check``."""
     try:
-        df = read_csv(path, columns)
-    except (ValueError, OSError) as e:  # pandas' ParserError and UnicodeDecodeError are ValueErrors
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return pd.DataFrame(columns=list(columns))
+    except OSError as e:
         raise _damaged(path, e) from None
-    for c in numeric:
-        if c not in df:
-            raise DamagedRun(f"{path}: damaged (no {c!r} column)")
-        if len(df) and (not pd.api.types.is_numeric_dtype(df[c]) or df[c].isna().any()):
-            raise DamagedRun(f"{path}: damaged (column {c!r} holds missing or non-numeric values)")
-    return df
+    try:
+        run_files.check_whole_lines(data)
+        df = read_csv(io.BytesIO(data), columns)
+        return check(df)
+    except run_files.Invalid as e:
+        raise DamagedRun(f"{path}: damaged ({e})") from None
+    except ValueError as e:  # pandas' ParserError and UnicodeDecodeError are ValueErrors
+        raise _damaged(path, e) from None
 
 
 def iter_run_dirs(root: str | os.PathLike[str]) -> Iterator[Path]:
@@ -480,8 +495,7 @@ def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
             meta, damage = {}, str(e)
         if damage is None:
             try:
-                files.read_eval()
-                files.read_train()
+                files.check()
             except DamagedRun as e:
                 damage = str(e)
         ov = meta.get("overrides") or {}
@@ -489,7 +503,9 @@ def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
         params = meta.get("param_counts") or {}
         env = meta.get("env")
         # Runs recorded before run.json held the maximum return get the one their env declares now.
-        max_ret = meta["max_return"] if "max_return" in meta else (max_return_of(env) if env else None)
+        # Only a registered id is made: a module:EnvId id would import its module.
+        max_ret = meta["max_return"] if "max_return" in meta else (max_return_of(env) if env and ":" not in env
+                                                                   else None)
         rows.append({
             "run_id": d.name,
             "algo": meta.get("algo"),

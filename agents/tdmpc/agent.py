@@ -474,7 +474,15 @@ class TDMPC:
         self.buffer.load_state_dict(ckpt["buffer"])
         ep = ckpt["episode"]
         self.trainer.load(ckpt["counters"], ep)  # the next learn() restores the env's episode and RNG
-        self.n_updates = int(ckpt["counters"]["n_updates"])
+        n_updates = ckpt["counters"].get("n_updates")
+        if type(n_updates) is not int or n_updates < 0:
+            raise ValueError(f"entry 'counters.n_updates' is {n_updates!r}, expected an integer >= 0")
+        self.n_updates = n_updates
+        for key in ("prev_mean", "act_prev_mean"):  # the planner's warm start: (horizon, act_dim)
+            m = ep.get(key)
+            if m is not None and (type(m) is not torch.Tensor or m.ndim != 2 or m.shape[1] != self.act_dim):
+                raise ValueError(f"entry 'episode.{key}' is {getattr(m, 'shape', type(m).__name__)}, expected "
+                                 f"a tensor of shape (horizon, {self.act_dim})")
         to_dev = (lambda t: None if t is None else t.to(self.device))
         self._prev_mean, self._act_prev_mean = to_dev(ep["prev_mean"]), to_dev(ep["act_prev_mean"])
         self._gen.set_state(ckpt["rng"]["train"])

@@ -136,10 +136,26 @@ class EpisodeReplayBuffer:
         return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore from ``state_dict`` (the capacity must match)."""
-        if int(state["capacity"]) != self.capacity:
+        """Restore from ``state_dict`` (the capacity must match); ValueError, before anything is allocated,
+        for entries that do not fit this buffer (counts out of range, arrays of other shapes or dtypes)."""
+        if not isinstance(state, dict) or set(state) != {*self._KEYS, "size", "ptr", "t_next", "capacity"}:
+            raise ValueError(f"buffer entries {sorted(state) if isinstance(state, dict) else type(state).__name__}"
+                             f" are not {sorted({*self._KEYS, 'size', 'ptr', 't_next', 'capacity'})}")
+        if state["capacity"] != self.capacity:
             raise ValueError(f"buffer capacity mismatch: saved {state['capacity']}, this buffer {self.capacity}")
-        n = int(state["size"])
+        n, ptr, t_next = state["size"], state["ptr"], state["t_next"]
+        if (type(n) is not int or type(ptr) is not int or type(t_next) is not int or not 0 <= n <= self.capacity
+                or not 0 <= ptr < self.capacity or t_next < 0 or (n < self.capacity and ptr != n)):
+            raise ValueError(f"buffer size {n!r}, ptr {ptr!r}, t_next {t_next!r} do not fit a buffer of "
+                             f"{self.capacity} slots")
+        for k in self._KEYS:
+            want = getattr(self, "_" + k)
+            got = state[k]
+            if type(got) is not torch.Tensor or got.dtype != want.dtype or tuple(got.shape) != (n, *want.shape[1:]):
+                have = f"{got.dtype} {tuple(got.shape)}" if type(got) is torch.Tensor else type(got).__name__
+                raise ValueError(f"buffer entry {k!r} is {have}, expected {want.dtype} {(n, *want.shape[1:])}")
+        if n and (bool((state["priority"] < 0).any()) or bool((state["t"] < -1).any())):
+            raise ValueError("buffer entries 'priority' or 't' hold negative values")
         self._alloc(max(min(self.capacity, 1024), n), keep=False)
         for k in self._KEYS:
             getattr(self, "_" + k)[:n] = state[k]

@@ -155,3 +155,80 @@ def test_write_refuses_what_read_would_refuse(tmp_path) -> None:
     check_plain({"a": cycle}, path)  # the unpickler can build such a list: the check terminates
     write({"a": {"b": [1, 2.0, "s", None, True, (torch.zeros(1),)], 3: {}}}, path)
     assert torch.load(path, weights_only=True)["a"]["b"][:5] == [1, 2.0, "s", None, True]
+
+
+ARRAYS = {"tdmpc": ("buffer", "obs"), "eq-tdmpc": ("buffer", "obs"), "sac": ("replay_buffer", "observations")}
+LR = {"tdmpc": "lr", "eq-tdmpc": "lr", "sac": "learning_rate"}
+COUNTER = {"tdmpc": "env_steps", "eq-tdmpc": "env_steps", "sac": "num_timesteps"}
+
+
+def _with(ckpt: dict, path: str, value) -> dict:
+    """A deep copy of ``ckpt`` with the entry at the dotted ``path`` replaced by ``value``."""
+    out = {k: v for k, v in ckpt.items()}
+    *head, last = path.split(".")
+    node = out
+    for k in head:
+        node[k] = dict(node[k])
+        node = node[k]
+    node[last] = value
+    return out
+
+
+def test_loadable_but_wrong_values_are_refused_on_load(saved, tmp_path) -> None:
+    """NaN returns, lr = inf, env_steps = 1e9 and a bad RNG state: each refused in one line naming the entry,
+    on load (today's main loads all four; the RNG state then fails the first learn() with a raw TypeError)."""
+    algo, ckpt, _ = saved
+    buf, obs = ARRAYS[algo]
+    bad_rng = {**ckpt["episode"]["env_rng_state"], "state": {"state": "x", "inc": 1}}
+    rewards = {"buffer": "reward", "replay_buffer": "rewards"}[buf]
+    cases = [
+        (_with(ckpt, f"{buf}.{rewards}", torch.full_like(ckpt[buf][rewards], float("nan"))),
+         f"entry '{buf}.{rewards}' is a tensor holding NaN or infinite values"),
+        (_with(ckpt, f"config.{LR[algo]}", float("inf")), f"entry 'config.{LR[algo]}' is inf, not a finite number"),
+        (_with(ckpt, f"counters.{COUNTER[algo]}", 10**9), "do not fit"),
+        (_with(ckpt, "episode.env_rng_state", bad_rng), "entry 'episode.env_rng_state' is not a PCG64 state"),
+    ]
+    if algo != "sac":
+        cases.append((_with(ckpt, "episode.ep_return", float("nan")), "entry 'episode.ep_return' is nan"))
+        cases.append((_with(ckpt, "counters.env_steps", -1000), "'counters.env_steps' is -1000"))
+    env = gym.make(ENV)
+    for entries, message in cases:
+        path = tmp_path / "wrong.pt"
+        torch.save(entries, path)
+        with pytest.raises(CheckpointError) as err:
+            agents.load(path, env)
+        text = str(err.value)
+        assert text.startswith(f"{path}: ") and message in text and "\n" not in text, (message, text)
+        assert not isinstance(err.value, UnreadableCheckpoint)
+    agents.load(_crafted(ckpt, tmp_path), env)  # the control: the unchanged entries load
+
+
+def test_a_tensor_that_views_more_memory_than_it_holds_is_refused(saved, tmp_path) -> None:
+    """A stride-0 expanded tensor: a few bytes in the file, 20000 x 20000 floats (1.6 GB) once used."""
+    algo, ckpt, _ = saved
+    buf, obs = ARRAYS[algo]
+    huge = torch.zeros(1).expand(20000, 20000)
+    path = _crafted(ckpt, tmp_path, **{buf: {**ckpt[buf], obs: huge}})
+    assert path.stat().st_size < 5 * 1024 * 1024
+    with pytest.raises(CheckpointError, match=rf"entry '{buf}.{obs}' is a \(20000, 20000\) view of 4 bytes"):
+        agents.load(path, gym.make(ENV))
+    # Of the right shape it is refused too (today's main fills the buffer from it).
+    same = torch.zeros(1).expand(*ckpt[buf][obs].shape)
+    with pytest.raises(CheckpointError, match="its elements overlap"):
+        agents.load(_crafted(ckpt, tmp_path, **{buf: {**ckpt[buf], obs: same}}), gym.make(ENV))
+
+
+def test_an_old_format_pickle_with_a_payload_is_refused_not_damaged(saved, tmp_path, payload) -> None:
+    """torch's legacy (non-zip) format: refused like the zip format, so a resume never skips it."""
+    algo, ckpt, _ = saved
+    entry = BUFFER[algo]
+    path = tmp_path / "legacy.pt"
+    torch.save({**ckpt, entry: payload}, path, _use_new_zipfile_serialization=False)
+    with pytest.raises(CheckpointError) as err:
+        agents.load(path, gym.make(ENV))
+    assert not isinstance(err.value, UnreadableCheckpoint), str(err.value)
+    assert str(err.value).startswith(f"{path}: refused: entry '{entry}' holds a pickled object (io.open)")
+    assert not payload.path.exists()
+    plain = tmp_path / "legacy-plain.pt"  # the control: the legacy format of plain data loads
+    torch.save(ckpt, plain, _use_new_zipfile_serialization=False)
+    agents.load(plain, gym.make(ENV))

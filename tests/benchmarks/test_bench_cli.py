@@ -40,7 +40,12 @@ BAD_INPUTS = [
     ({}, ("--steps", "ten"), "positive integer"),
     ({}, ("--launcher", "slurm"), "invalid choice"),
     ({}, ("--address", "127.0.0.1:1"), "--address only applies"),
+    ({}, ("--set", "lr=nan"), "lr must be a finite number, got nan"),
+    ({}, ("--set", "lr=inf"), "lr must be a finite number, got inf"),
+    ({}, ("--set", "device=cuda:x"), "device must be 'cpu' or 'cuda[:N]'"),
 ]
+if not __import__("torch").cuda.is_available():  # a CUDA machine has cuda: only a missing device is bad input
+    BAD_INPUTS.append(({}, ("--set", "device=cuda"), "device 'cuda' is not available here (0 CUDA devices)"))
 
 
 def _exit_code(args: list[str]) -> int:
@@ -225,3 +230,70 @@ def test_plot_envs_names_an_unknown_or_empty_selection(tmp_path: Path, capsys: p
         assert main(["plot", str(tmp_path), "--out", str(tmp_path / "plots"), "--envs", envs]) == 2
         assert capsys.readouterr().err.strip() == f"gmdp-bench: error: {message}"
     assert not (tmp_path / "plots").exists()
+
+
+def test_an_empty_out_is_bad_input_not_the_current_directory(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    for args in (_run_args(Path("x"))[:-1] + [""], ["plot", str(tmp_path), "--out", " "],
+                 ["report", str(tmp_path), "--out", ""]):
+        assert _exit_code(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == "gmdp-bench: error: --out is empty; give a path", err
+    assert list(tmp_path.iterdir()) == []  # nothing trained or written into the current directory
+
+
+def _tiny_store(root: Path) -> Path:
+    from benchmarks.store import RunFiles
+
+    f = RunFiles(root / "store" / "r0")
+    f.dir.mkdir(parents=True)
+    f.write_meta({"run_id": "r0", "algo": "tdmpc", "group": None, "env": ENV3D, "seed": 0, "preset": "smoke",
+                  "overrides": {}, "status": "done", "env_steps": 200, "steps": 200, "max_return": 1000.0,
+                  "timings": {"total_s": 2.0}})
+    f.put_eval(200, [1.0], wall_time=1.0)
+    return f.dir.parent
+
+
+def test_report_writes_a_file_only_with_out_and_names_a_bad_out_in_one_line(tmp_path: Path,
+                                                                            capsys: pytest.CaptureFixture,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    store = _tiny_store(tmp_path)
+    before = sorted(p.relative_to(store) for p in store.rglob("*"))
+    assert main(["report", str(store), "--reps", "20"]) == 0
+    assert "| tdmpc " in capsys.readouterr().out
+    assert sorted(p.relative_to(store) for p in store.rglob("*")) == before  # a committed store stays clean
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for out, needle in [(tmp_path, "is a directory; give a file name"), (blocker / "r.md", "cannot be created")]:
+        assert main(["report", str(store), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and len(err.splitlines()) == 1, err
+    from benchmarks import store as store_module
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(store_module, "atomic_write_text", full)
+    assert main(["report", str(store), "--reps", "20", "--out", str(tmp_path / "r.md")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"gmdp-bench: error: cannot write the report to {tmp_path / 'r.md'}: No space left on device"
+
+
+def test_plot_names_a_file_as_out_and_an_unwritable_out_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    store = _tiny_store(tmp_path)
+    blocker = tmp_path / "file.png"
+    blocker.write_text("")
+    assert main(["plot", str(store), "--out", str(blocker)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "exists and is not a directory" in err and len(err.splitlines()) == 1, err
+    import matplotlib.figure
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full)
+    assert main(["plot", str(store), "--reps", "20", "--out", str(tmp_path / "plots")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("gmdp-bench: error: cannot write the figures into") and len(err.splitlines()) == 1, err

@@ -181,11 +181,12 @@ def test_plot(sweep: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_report(sweep: Path) -> None:
-    r = bench("report", str(sweep), "--reps", "200")
+def test_report(sweep: Path, tmp_path: Path) -> None:
+    r = bench("report", str(sweep), "--reps", "200", "--out", str(tmp_path / "report.md"))
     assert r.returncode == 0, r.stderr[-3000:]
-    text = (sweep / "report.md").read_text()
+    text = (tmp_path / "report.md").read_text()
     assert text.strip() == r.stdout.strip()
+    assert not (sweep / "report.md").exists()  # the store is only read
     assert f"## {ENV3D}" in text
     summary, per_run = text.split("\nRuns (")
     rows = [ln for ln in summary.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))]
@@ -490,14 +491,17 @@ def test_locked_run_is_left_alone(tmp_path: Path, capsys: pytest.CaptureFixture)
     (rs,) = spec.build_sweep("tdmpc", ENV3D, 1, None, "smoke", 400, 400, 1)
     run_dir = tmp_path / rs.run_id
     run_dir.mkdir(parents=True)
-    RunFiles(run_dir).write_meta({"status": "running", "marker": "other sweep"})
+    from benchmarks.runner import _base_meta
+
+    theirs = {**_base_meta(rs), "status": "running", "marker": "other sweep"}
+    RunFiles(run_dir).write_meta(theirs)
     with RunLock(run_dir):  # as if a second sweep were training this run right now
         code = main(["run", "--algos", "tdmpc", "--envs", ENV3D, "--out", str(tmp_path), "--preset", "smoke",
                      "--steps", "400", "--eval-every", "400", "--eval-episodes", "1", "--progress", "never"])
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "1 locked" in out and "another process is running it" in err
-    assert RunFiles(run_dir).read_meta() == {"status": "running", "marker": "other sweep"}
+    assert RunFiles(run_dir).read_meta() == theirs
     assert sorted(p.name for p in run_dir.iterdir()) == [".lock", "run.json"]
 
 
