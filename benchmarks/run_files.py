@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import json
 import math
 import os
 from pathlib import Path
@@ -111,7 +112,8 @@ def _mapping(schema: Mapping[str, Check], required: tuple[str, ...] = ()) -> Che
                 return f"has no {k!r}"
         for k, c in schema.items():
             if k in v and (what := c(v[k])) is not None:
-                return f"{k!r} {what}" if what.startswith(("is ", "has ")) else f"{k!r}.{what}"
+                return (f"{k!r} {what}" if what.startswith(("is ", "has ")) else
+                        f"{k!r}{what}" if what.startswith("[") else f"{k!r}.{what}")
         return None
     return check
 
@@ -142,8 +144,7 @@ _CALIBRATION = _optional(_mapping({"workload": _str, "version": _int(0), "second
                                   required=("workload", "version", "seconds")))
 _ATTEMPT = _mapping({"attempt": _int(1), "started_at": _time, "ended_at": _time, "resumed_from": _optional(_int(0)),
                      "host": _of(str, dict), "git": _dict, "versions": _dict, "calibration": _CALIBRATION,
-                     "wall_s": _num(), "lost_s": _num(), "outcome": _str, "checkpoint": _str, "leftovers": _str},
-                    required=("started_at",))
+                     "wall_s": _num(), "lost_s": _num(), "outcome": _str, "checkpoint": _str})
 #: run.json's keys: those every reader needs (required), then the others, as the runner writes them.
 META_REQUIRED = ("algo", "env", "seed", "preset", "status", "env_steps", "steps")
 _META = _mapping({
@@ -287,8 +288,6 @@ def meta_mismatch(meta: Mapping[str, Any], spec: Any) -> str | None:
 
 def _plain(obj: Any) -> Any:
     """JSON's view of a value (tuples are lists), so that a recorded value compares with a live one."""
-    import json
-
     return json.loads(json.dumps(obj, default=str))
 
 
@@ -304,14 +303,13 @@ def check_checkpoint_of_run(ckpt: Mapping[str, Any], config: Any, path: str | os
     when the agent is built, so any value passes there."""
     import agents
     from agents.checkpoint import CheckpointError
-    from benchmarks.spec import _registered_id
 
     head = f"{path}: refused: it is not a checkpoint of run {spec.run_id}"
     algo = agents.algo_name(agents.agent_class(spec.algo))
     if ckpt.get("algo") != algo:
         raise CheckpointError(f"{head} (its algorithm is {_short(ckpt.get('algo'))}, the run's {algo!r})")
     saved_env = (ckpt.get("env") or {}).get("id", ckpt.get("env_id"))
-    if saved_env is not None and saved_env != _registered_id(spec.env):
+    if saved_env is not None and saved_env != spec.env.rpartition(":")[2]:  # module:EnvId registers EnvId
         raise CheckpointError(f"{head} (its env is {_short(saved_env)}, the run's {spec.env!r})")
     expected = dataclasses.asdict(agents.make_config(spec.algo, spec.preset, spec.seed, **spec.agent_overrides()))
     got = dataclasses.asdict(config)

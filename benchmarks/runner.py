@@ -260,9 +260,6 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
         history[-1]["outcome"] = "killed (its work after its last checkpoint is not counted)"
     history.append({"attempt": meta["attempts"], "started_at": _now(), "resumed_from": None,
                     "host": socket.gethostname()})
-    if leftovers:
-        history[-1]["leftovers"] = (f"removed {len(leftovers)} temporary files of a killed save: "
-                                    + ", ".join(f"{name} ({size:,} bytes)" for name, size in leftovers))
     files.write_meta(meta)
     timings = meta.setdefault("timings", {})
     for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s", "lost_s"):

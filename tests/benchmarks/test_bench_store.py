@@ -240,7 +240,8 @@ def _healthy_run(root: Path, name: str, seed: int = 0, **meta) -> RunFiles:
 DAMAGE = {  # file -> (what is written into it, what the one-line error says)
     "run.json": [(b'{"run_id": "r", "status": "do', "JSONDecodeError"), (b"\xff\xfe\x00", "UnicodeDecodeError"),
                  (b"[1, 2]", "holds a JSON list, not an object")],
-    "eval.csv": [(b"env_step,episode,return,wall_time\n1000,0,300.0,1.0\n1000,1", "missing or non-numeric"),
+    "eval.csv": [(b"env_step,episode,return,wall_time\n1000,0,300.0,1.0\n1000,1", "its last line is cut"),
+                 (b"env_step,episode,return,wall_time\n1000,0,300.0,1.0\n1000,1\n", "missing or non-numeric"),
                  (b"\x00\x9f\xffgarbage\n\x01,\x02\n", "damaged ("),
                  (b"step,ep,ret\n1,2,3\n", "no 'env_step' column"),
                  (b'env_step,episode,return\n1000,0,"a"\n1000,1,"b"\n', "'return' holds missing or non-numeric")],
