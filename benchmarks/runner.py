@@ -26,6 +26,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from agents.interface import Agent
+from benchmarks import run_files
 from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.provenance import attempt_provenance
 from benchmarks.spec import RunSpec
@@ -97,18 +98,26 @@ def _save_checkpoint(agent: Agent, files: RunFiles) -> None:
     os.replace(tmp, path)
 
 
-def _resume(files: RunFiles, env: Any) -> tuple[Agent | None, str | None]:
+def _resume(files: RunFiles, env: Any, spec: RunSpec, meta: dict[str, Any]) -> tuple[Agent | None, str | None]:
     """The agent of the run's newest readable checkpoint (None: there is none), and a note when that is not
     ``checkpoint.pt``. A damaged ``checkpoint.pt`` is renamed ``checkpoint.damaged.pt`` (kept for a look,
-    and out of the way of the next save); a refused one (``CheckpointError``) is never skipped."""
+    and out of the way of the next save) once the previous one has loaded; a refused one
+    (``CheckpointError``: what it holds, or not one of this run: :func:`run_files.check_checkpoint_of_run`)
+    is never skipped."""
     import agents
     from agents.checkpoint import UnreadableCheckpoint
+
+    def load(p: Path) -> Agent:
+        agent = agents.load(p, env, check=lambda ckpt, config: run_files.check_checkpoint_of_run(
+            ckpt, config, p, spec))
+        run_files.check_checkpoint_step(agent, p, spec, meta)
+        return agent
 
     path, prev = files.checkpoint_path, files.previous_checkpoint_path
     damage = None
     if path.exists():
         try:
-            return agents.load(path, env), None
+            return load(path), None
         except UnreadableCheckpoint as e:
             damage = e
     if not prev.exists():
@@ -117,7 +126,7 @@ def _resume(files: RunFiles, env: Any) -> tuple[Agent | None, str | None]:
         raise DamagedRun(f"{damage}; there is no earlier checkpoint to resume from: to restart the run from "
                          f"scratch, move {files.dir} away (or delete it) and run the same command again")
     try:
-        agent = agents.load(prev, env)
+        agent = load(prev)
     except UnreadableCheckpoint as e:
         raise DamagedRun(f"{damage or f'{path}: missing'}, and {e}: to restart the run from scratch, move "
                          f"{files.dir} away (or delete it) and run the same command again") from None
@@ -249,11 +258,17 @@ def _execute_locked(spec: RunSpec, files: RunFiles,
                     on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
     """:func:`execute_run` with the run's lock held: resume (or make) the agent, then chunk and evaluate
     until ``spec.steps``; a failure is recorded and returned, an interrupt recorded and raised."""
+    leftovers = run_files.remove_leftover_temps(files.dir)  # under the lock: a killed save's, nobody's now
+    if leftovers:
+        logger.warning("%s: removed %d temporary files of a killed save: %s", spec.run_id, len(leftovers),
+                       ", ".join(f"{name} ({size:,} bytes)" for name, size in leftovers))
     try:
         files.check()
+        meta = files.read_meta() or _base_meta(spec)
+        if (mismatch := run_files.meta_mismatch(meta, spec)) is not None:
+            raise DamagedRun(f"{files.meta_path}: damaged ({mismatch})")
     except DamagedRun as e:  # left as it is: status, plot and report show it too
         return {"run_id": spec.run_id, "status": DAMAGED, "error": str(e), "env_steps": None}
-    meta = files.read_meta() or _base_meta(spec)
     if is_done(files, spec.steps):
         return {"run_id": spec.run_id, "status": SKIPPED, "error": None, "env_steps": meta["env_steps"]}
     attempt = _Attempt.start(spec, files, meta)
@@ -307,7 +322,7 @@ def _resume_or_make(spec: RunSpec, files: RunFiles, attempt: _Attempt) -> tuple[
     record.update(attempt_provenance(ignore=[files.dir.parent]))
     env = gym.make(spec.env)
     eval_env = VisitedStates(gym.make(spec.env))  # the probe's states: those the evaluation visits
-    agent, note = _resume(files, env)
+    agent, note = _resume(files, env, spec, meta)
     resumed = agent is not None
     if not resumed and int(meta.get("env_steps", 0) or 0) > 0:  # e.g. the run's folder copied without them
         note = f"no checkpoint of its {meta['env_steps']} env steps: trained again from zero"
@@ -323,10 +338,11 @@ def _resume_or_make(spec: RunSpec, files: RunFiles, attempt: _Attempt) -> tuple[
     meta.update(config=_config_dict(agent.config), param_counts=dict(agent.param_counts()),
                 env_spec=_env_spec(env), versions=record["versions"], git=record["git"], host=record["host"],
                 calibration=record["calibration"], env_steps=step, max_return=max_return(env))
-    files.write_meta(meta)
     # Rows logged after the checkpoint belong to a chunk (or an attempt) that died before saving: redone.
+    # Dropped before run.json counts the step, so that no evaluation is ever past run.json's env steps.
     files.put_train([], after_step=step)
     files.drop_eval_after(step)
+    files.write_meta(meta)
     return agent, env, eval_env
 
 
