@@ -254,8 +254,12 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
     unsafe |= set(re.findall(r"GLOBAL (\S+) was not an allowed global", str(error)))
     entries: list[tuple[str, str]] = []
     try:
-        entries = _tainted_entries(_object_pickle(path), unsafe)
-    except Exception:  # damaged, no data.pkl: report without the entry
+        pickled = _object_pickle(path)
+    except Exception:  # no zip with a data.pkl, and not torch's legacy pickles either: not a checkpoint file
+        pickled = None
+    try:
+        entries = _tainted_entries(pickled, unsafe) if pickled is not None else []
+    except Exception:  # damaged: report without the entry
         entries = []
     tail = f"a checkpoint holds only {_ALLOWED}, and loading one runs no code from it"
     if entries:
@@ -266,7 +270,7 @@ def _refusal(path: Path, error: Exception) -> CheckpointError:
         return CheckpointError(f"{path}: refused: it holds pickled objects ({', '.join(sorted(unsafe))}); {tail}")
     reason = str(error).split("WeightsUnpickler error:", 1)[-1]
     reason = next((ln.strip() for ln in reason.splitlines() if ln.strip()), type(error).__name__)[:200]
-    if re.search(r"Unsupported (global|operand)|is blocked|unrecognized function", reason):
+    if pickled is not None and re.search(r"Unsupported (global|operand)|is blocked|unrecognized function", reason):
         return CheckpointError(f"{path}: refused: torch's restricted unpickler refuses what it holds ({reason}); "
                                f"{tail}")
     return UnreadableCheckpoint(f"{path}: not a readable checkpoint (torch's restricted unpickler: {reason})")

@@ -172,8 +172,9 @@ def test_planner_check_has_teeth(case):
     agent, (rho_obs, rho_act, _), obs = case
     noise = _noise(agent, 0)
     ref = _plan(agent, obs, noise)
-    out = _plan(agent, obs @ rho_obs[0].T, noise)
-    assert (out.action - rho_act[0] @ ref.action).abs().max() > 1e-3
+    k = int(torch.stack([(A - torch.eye(len(A))).abs().max() for A in rho_act]).argmax())  # far from identity
+    out = _plan(agent, obs @ rho_obs[k].T, noise)
+    assert (out.action - rho_act[k] @ ref.action).abs().max() > 1e-3
 
 
 def test_probe_of_the_agent_is_zero_and_tdmpc_is_not(case):
