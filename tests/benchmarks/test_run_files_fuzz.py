@@ -26,7 +26,8 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from benchmarks import runner, spec  # noqa: E402
-from benchmarks.cli import _check_existing, main  # noqa: E402
+from benchmarks.cli import main  # noqa: E402
+from benchmarks.store import check_existing  # noqa: E402
 from benchmarks.spec import SpecError  # noqa: E402
 from benchmarks.store import RunFiles, load, load_runs  # noqa: E402
 
@@ -151,7 +152,7 @@ def test_a_damaged_file_is_reported_or_changes_nothing(finished: Path, kind: str
         assert main(["report", str(root), "--reps", "20"]) == 0
         assert main(["plot", str(root), "--reps", "20", "--out", str(Path(tmp) / "plots")]) == 0
         try:  # the parent's checks of `run` (the worker's are execute_run's)
-            _check_existing(specs, root)
+            check_existing(specs, root)
         except SpecError as e:  # another eval protocol recorded: refused up front, in one line
             assert "\n" not in str(e)
         results = [runner.execute_run(rs, root) for rs in specs]
