@@ -19,9 +19,10 @@ __all__ = ["resolve_group", "default_group", "require_symmetry", "AUGMENT_CONSEQ
 AUGMENT_CONSEQUENCE = "augmented transitions under {name} are only approximately transitions of the task"
 
 # Groups tried, in order, by "auto": the paper's choices (D8 in 2D when exact, else the largest exact
-# dihedral group; the icosahedral group in 3D).
+# dihedral group; the icosahedral group in 3D), then in 3D the largest exact axial group with the vertical
+# mirrors (what gravity along z leaves; all its irreps are real, so the fourier backend takes it).
 _AUTO_2D = ("D8", "D4", "D2", "D1")
-_AUTO_3D = ("I", "O")
+_AUTO_3D = ("I", "O", "C8v", "C6v", "C4v", "C3v", "C2v", "C1v")
 _PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
 
 
@@ -55,7 +56,8 @@ def resolve_group(symmetry: Any, name: str,
 
 
 def default_group(symmetry: Any) -> str:
-    """The group ``"auto"`` stands for (2D: D8 if exact, else the largest exact D_N; 3D: I if exact)."""
+    """The group ``"auto"`` stands for (2D: D8 if exact, else the largest exact D_N; 3D: I if exact, else O,
+    else the largest exact C_Nv)."""
     return resolve_group(symmetry, "auto")
 
 

@@ -13,11 +13,15 @@ Importing this package registers every task with Gymnasium::
 | GMDP/Reacher-hard-v0                | O(2)        | dm_control reacher hard               |
 | GMDP/PointMass3D-{1,2,3,5}ball-v0   | O(3)        | N balls in 3D, target 0.03            |
 | GMDP/PointMass3D-1ball-small-v0     | O(3)        | 1 ball in 3D, target 0.02             |
-| GMDP/PointMass3D-v0                 | O(3)        | parametric: n_balls, target_size      |
+| GMDP/PointMass3D-1ball-gravity-v0   | C_inf_v     | 1 ball, gravity 9.81 along -z         |
+| GMDP/PointMass3D-1ball-gravity-mild-v0 | C_inf_v  | 1 ball, gravity 1.0 along -z          |
+| GMDP/Reacher-easy-tilted-v0         | D1          | reacher easy, plane tilted 10 deg     |
+| GMDP/PointMass3D-v0                 | O(3)        | parametric: n_balls, target_size, gravity, max_force |
 
 For any agent: ``symmetry.group_matrices(name)`` (a :class:`GroupMatrices`: stacked representation
 matrices and batched transforms, e.g. for replay augmentation) and :func:`policy_equivariance` (how far a
-policy is from equivariant).
+policy is from equivariant); :func:`symmetry_gap` measures how far a task's dynamics and reward are from
+symmetric under each element of a group (0 for its exact symmetries).
 
 Each env class's docstring has Gymnasium's sections (spaces with their field and representation
 tables, rewards, starting state, episode end, arguments, version history).
@@ -40,6 +44,7 @@ from gmdp_envs.equivariance_probe import EquivarianceGap, policy_equivariance
 from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.groups import FiniteGroup, finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
+from gmdp_envs.task_symmetry import SymmetryGap, symmetry_gap
 
 __all__ = [
     "DM_CONTROL_SUITE_TASKS",
@@ -51,9 +56,11 @@ __all__ = [
     "FiniteGroup",
     "GeometricSymmetry",
     "GroupMatrices",
+    "SymmetryGap",
     "finite_group",
     "make_fields",
     "policy_equivariance",
+    "symmetry_gap",
 ]
 
 _MAX_EPISODE_STEPS = 1000
@@ -71,6 +78,16 @@ _FIXED: dict[str, tuple[str, dict]] = {
         "gmdp_envs.point_mass_3d:PointMass3DEnv",
         {"n_balls": 1, "target_size": 0.02},
     ),
+    # Gravity along -z breaks O(3) to C_inf_v; 6 N motors (point_mass_3d.GRAVITY_MAX_FORCE) hold the ball up.
+    "GMDP/PointMass3D-1ball-gravity-v0": (
+        "gmdp_envs.point_mass_3d:PointMass3DEnv",
+        {"n_balls": 1, "gravity": 9.81, "max_force": 6.0},
+    ),
+    "GMDP/PointMass3D-1ball-gravity-mild-v0": (
+        "gmdp_envs.point_mass_3d:PointMass3DEnv",
+        {"n_balls": 1, "gravity": 1.0, "max_force": 6.0},
+    ),
+    "GMDP/Reacher-easy-tilted-v0": ("gmdp_envs.reacher:ReacherEnv", {"task": "easy", "tilt": 10.0}),
 }
 _PARAMETRIC: dict[str, tuple[str, dict]] = {
     "GMDP/PointMass3D-v0": ("gmdp_envs.point_mass_3d:PointMass3DEnv", {}),
@@ -84,7 +101,7 @@ DM_CONTROL_SUITE_TASKS: dict[str, tuple[str, str]] = {
 }
 #: The registered fixed ids (each makes one specific task).
 ENV_IDS: tuple[str, ...] = tuple(_FIXED)
-#: Ids that take task parameters as `gym.make` kwargs (`n_balls`, `target_size`).
+#: Ids that take task parameters as `gym.make` kwargs (`n_balls`, `target_size`, `gravity`, `max_force`).
 PARAMETRIC_ENV_IDS: tuple[str, ...] = tuple(_PARAMETRIC)
 
 for _id, (_entry, _kwargs) in {**_FIXED, **_PARAMETRIC}.items():

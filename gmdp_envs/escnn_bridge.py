@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from gmdp_envs.groups import GROUPS_3D, finite_group, parse_planar_name
+from gmdp_envs.groups import GROUPS_3D, finite_group, parse_axial_name, parse_planar_name
 
 __all__ = ["field_types", "escnn_standard_matrix"]
 
@@ -47,8 +47,8 @@ def field_types(dim: int, name: str, obs_kinds: Sequence[str], act_kinds: Sequen
 
     ``G`` is the escnn singleton of the group: ``C{N}`` -> ``cyclic_group(N)``, ``D{N}`` ->
     ``dihedral_group(N)`` (flip ``y -> -y``), ``O`` -> ``octa_group()``, ``Oh`` -> ``full_octa_group()``,
-    ``I`` -> ``ico_group()``, ``Ih`` -> ``full_ico_group()``. An unknown ``name``, and ``T``, which escnn
-    lacks, are a ValueError whether or not escnn is installed. Imports escnn (ImportError naming the
+    ``I`` -> ``ico_group()``, ``Ih`` -> ``full_ico_group()``. An unknown ``name``, ``T``, which escnn
+    lacks, and the axial 3D groups (``C{N}``, ``C{N}v``), are a ValueError whether or not escnn is installed. Imports escnn (ImportError naming the
     ``gmdp[escnn]`` extra if missing); the first build of a group may take seconds (escnn caches its bases
     on disk).
     """
@@ -147,6 +147,13 @@ def _subgroup_id(dim: int, name: str) -> tuple:
         kind, n = parse_planar_name(name)
         # O(2) ids: (None, N) = C_N; (axis, N) = D_N whose reflection axis is at angle axis/2 (0: y -> -y).
         return (None, n) if kind == "C" else (0.0, n)
+    if parse_axial_name(name) is not None:
+        # escnn's axial subgroups of O(3) are its cyclic_group(N) / dihedral_group(N) singletons, the very
+        # objects of the 2D C{N} / D{N}: one escnn group cannot carry both meanings (see D1 below).
+        raise ValueError(
+            f"the escnn bridge has no axial 3D groups ({name}): escnn's are the same objects as its 2D groups; "
+            "use backend='fourier' (C{N}v, C1, C2)"
+        )
     if name == "T":
         raise ValueError(
             "escnn 1.0.11 provides no tetrahedral group T (neither O(3) nor its ico/octa subgroups build it); "

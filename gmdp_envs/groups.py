@@ -11,6 +11,10 @@ escnn's conventions so that the element sets agree with escnn's groups (see
   (orders 12, 24, 60), in the orientation escnn uses (cube axis aligned with the coordinate axes;
   icosahedron with vertices at the cyclic permutations of ``(0, +-1, +-phi)``); ``"Oh"`` and ``"Ih"``
   add the inversion ``-I`` (orders 48, 120).
+* 3D axial (Schoenflies): ``"C{N}"`` -- rotations by ``2 pi k / N`` about the z axis; ``"C{N}v"`` -- those
+  rotations plus the reflections in the vertical planes, ``R_k diag(1, -1, 1)`` (so ``y -> -y`` is
+  included), order ``2N``: the 2D ``C{N}``/``D{N}`` acting on (x, y), with z fixed. These are the finite
+  subgroups of the symmetry that gravity along z leaves (C_inf_v).
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FiniteGroup", "finite_group", "group_names", "parse_planar_name", "GROUPS_3D"]
+__all__ = ["FiniteGroup", "finite_group", "group_names", "parse_planar_name", "parse_axial_name", "GROUPS_3D",
+           "AXIAL_MAX_N"]
 
 #: Names of the supported finite subgroups of O(3).
 GROUPS_3D: tuple[str, ...] = ("T", "O", "I", "Oh", "Ih")
@@ -30,6 +35,9 @@ _ORDERS_3D = {"T": 12, "O": 24, "I": 60, "Oh": 48, "Ih": 120}
 #: Tolerance for deciding two group elements are the same matrix.
 _DEDUPE_ATOL = 1e-8
 _PLANAR_RE = re.compile(r"^([CD])([1-9][0-9]*)$")
+_AXIAL_RE = re.compile(r"^C([1-9][0-9]*)(v?)$")
+#: Largest N of the axial 3D groups ``C{N}``/``C{N}v`` that are listed and accepted.
+AXIAL_MAX_N = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,12 +159,23 @@ def parse_planar_name(name: str) -> tuple[str, int] | None:
     return (m.group(1), int(m.group(2))) if m else None
 
 
+def parse_axial_name(name: str) -> tuple[int, bool] | None:
+    """``"C8v" -> (8, True)``, ``"C4" -> (4, False)``; ``None`` unless ``name`` is an axial 3D group name
+    with ``1 <= N <= AXIAL_MAX_N``."""
+    m = _AXIAL_RE.match(name) if isinstance(name, str) else None
+    if m is None or int(m.group(1)) > AXIAL_MAX_N:
+        return None
+    return int(m.group(1)), m.group(2) == "v"
+
+
 def group_names(dim: int, max_n: int = 8) -> list[str]:
-    """The finite group names worth listing for ``dim``: 2D ``C1..C{max_n}, D1..D{max_n}``; 3D ``GROUPS_3D``."""
+    """The finite group names worth listing for ``dim``: 2D ``C1..C{max_n}, D1..D{max_n}``; 3D ``GROUPS_3D``,
+    then the axial ``C1..C8, C1v..C8v``."""
     if dim == 2:
         return [f"C{n}" for n in range(1, max_n + 1)] + [f"D{n}" for n in range(1, max_n + 1)]
     if dim == 3:
-        return list(GROUPS_3D)
+        axial = range(1, AXIAL_MAX_N + 1)
+        return [*GROUPS_3D, *(f"C{n}" for n in axial), *(f"C{n}v" for n in axial)]
     raise ValueError(f"dim must be 2 or 3, got {dim!r}")
 
 
@@ -173,6 +192,15 @@ def _planar(kind: str, n: int) -> np.ndarray:
         return _snap(np.stack(rots))
     flip = np.diag([1.0, -1.0])
     return _snap(np.stack(rots + [r @ flip for r in rots]))
+
+
+def _axial(n: int, vertical: bool) -> np.ndarray:
+    """The planar C_N (or D_N for the C_Nv) on (x, y), z fixed."""
+    planar = _planar("D" if vertical else "C", n)
+    out = np.zeros((len(planar), 3, 3))
+    out[:, :2, :2] = planar
+    out[:, 2, 2] = 1.0
+    return out
 
 
 def _spatial(name: str) -> np.ndarray:
@@ -199,7 +227,8 @@ def finite_group(name: str, dim: int) -> FiniteGroup:
     """The finite group ``name`` acting on ``R^dim`` (cached; elements are read-only).
 
     Args:
-        name: 2D: ``"C{N}"`` or ``"D{N}"`` with ``N >= 1``; 3D: one of ``"T", "O", "I", "Oh", "Ih"``.
+        name: 2D: ``"C{N}"`` or ``"D{N}"`` with ``N >= 1``; 3D: one of ``"T", "O", "I", "Oh", "Ih"``, or an
+            axial ``"C{N}"``/``"C{N}v"`` with ``1 <= N <= 8``.
         dim: 2 or 3.
 
     Raises:
@@ -214,6 +243,10 @@ def finite_group(name: str, dim: int) -> FiniteGroup:
                 f"unknown 2D group {name!r}; allowed: 'C{{N}}' or 'D{{N}}' with N >= 1, e.g. {group_names(2)}"
             )
         return FiniteGroup(name, _planar(*parsed))
+    axial = parse_axial_name(name)
+    if axial is not None:
+        return FiniteGroup(name, _axial(*axial))
     if name not in GROUPS_3D:
-        raise ValueError(f"unknown 3D group {name!r}; allowed: {list(GROUPS_3D)}")
+        raise ValueError(f"unknown 3D group {name!r}; allowed: {list(GROUPS_3D)} or 'C{{N}}', 'C{{N}}v' with "
+                         f"1 <= N <= {AXIAL_MAX_N}")
     return FiniteGroup(name, _spatial(name))

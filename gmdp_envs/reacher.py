@@ -1,5 +1,8 @@
 """GMDP/Reacher-{easy,hard}-v0: dm_control's ``reacher`` tasks with their O(2) symmetry exposed.
 
+GMDP/Reacher-easy-tilted-v0 is the easy task with the arm's plane tilted against gravity (``tilt``), which
+leaves only the reflection that fixes the downhill direction (D1).
+
 Model, task and reward are dm_control's own (`dm_control.suite.reacher`); the observation encodes
 dm_control's ``position``/``to_target``/``velocity`` so that every field has a definite kind
 (:func:`encode_observation`). :class:`ReacherEnv` documents the spaces, their representations, reward,
@@ -16,9 +19,16 @@ from dm_control.suite import reacher as _dm_reacher
 from gmdp_envs._physics_env import DMControlTaskEnv
 from gmdp_envs.symmetry import GeometricSymmetry
 
-__all__ = ["ReacherEnv", "make_symmetry", "TARGET_SIZES"]
+__all__ = ["ReacherEnv", "make_symmetry", "TARGET_SIZES", "TILTED_DEGREES"]
 
 EXACT_GROUP = "O(2)"
+#: The exact group of the tilted arm: the reflection y -> -y, which fixes the downhill direction -x.
+TILTED_EXACT_GROUP = "D1"
+#: The tilt of ``GMDP/Reacher-easy-tilted-v0`` (degrees): holding the outstretched arm level takes a third
+#: of the shoulder's torque.
+TILTED_DEGREES = 10.0
+#: MuJoCo's gravity (m/s^2), which dm_control's reacher keeps along -z, the joints' axis.
+_G = 9.81
 #: dm_control's target radius per task.
 TARGET_SIZES = {"easy": _dm_reacher._BIG_TARGET, "hard": _dm_reacher._SMALL_TARGET}
 OBS_SPEC = (
@@ -32,9 +42,16 @@ OBS_SPEC = (
 ACT_SPEC = (("shoulder_torque", "pseudoscalar"), ("wrist_torque", "pseudoscalar"))
 
 
-def make_symmetry() -> GeometricSymmetry:
-    """The fields and exact group (O(2)) of the planar reacher."""
-    return GeometricSymmetry.from_spec(2, EXACT_GROUP, OBS_SPEC, ACT_SPEC)
+def make_symmetry(tilt: float = 0.0) -> GeometricSymmetry:
+    """The fields and exact group of the planar reacher: O(2), or D1 when its plane is tilted."""
+    return GeometricSymmetry.from_spec(2, TILTED_EXACT_GROUP if tilt else EXACT_GROUP, OBS_SPEC, ACT_SPEC)
+
+
+def _check_tilt(tilt: float) -> float:
+    t = float(tilt)
+    if not (np.isfinite(t) and 0.0 <= t <= 90.0):
+        raise ValueError(f"tilt must be an angle in degrees in [0, 90], got {tilt!r}")
+    return t
 
 
 def encode_observation(dm_obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -49,7 +66,7 @@ def encode_observation(dm_obs: dict[str, np.ndarray]) -> np.ndarray:
 
 
 class ReacherEnv(DMControlTaskEnv):
-    r"""dm_control ``reacher`` (``easy`` or ``hard``) as a flat-vector Gymnasium env with its symmetry.
+    r"""dm_control ``reacher`` (``easy`` or ``hard``, level or tilted) as a flat-vector Gymnasium env with its symmetry.
 
     ## Description
     A two-link planar arm (links 0.12 m, an unlimited shoulder, a wrist limited to +-160 deg, joint damping
@@ -60,6 +77,19 @@ class ReacherEnv(DMControlTaskEnv):
     and ``env.unwrapped.symmetry`` declares it with the field kinds below. A transformation ``g`` of the
     plane acts on each field by the block in the ``rho(g)`` column (``rho_obs(g)`` and ``rho_act(g)`` are
     block diagonal in field order).
+
+    ``tilt`` (degrees) tilts the arm's plane about its y axis, so that gravity (9.81 m/s^2, along the
+    joints' axis in dm_control's level arm) gets the in-plane part ``9.81 sin(tilt)`` along -x. That leaves
+    one symmetry, the reflection ``y -> -y`` (it fixes the downhill direction): the exact group is D1, and
+    ``gmdp_envs.symmetry_gap`` measures how far the rotations and the other reflections are from one. At
+    the 10 degrees of ``GMDP/Reacher-easy-tilted-v0`` holding the outstretched arm level takes about a
+    third of the shoulder's 0.05 Nm.
+
+    | id                              | task   | tilt (deg) | exact group |
+    |---------------------------------|--------|------------|-------------|
+    | ``GMDP/Reacher-easy-v0``        | easy   | 0          | O(2)        |
+    | ``GMDP/Reacher-hard-v0``        | hard   | 0          | O(2)        |
+    | ``GMDP/Reacher-easy-tilted-v0`` | easy   | 10         | D1          |
 
     ## Action Space
     The action space is a `Box(-1, 1, (2,), float32)`, dm_control's motor commands (gear 0.05, clamped to
@@ -86,7 +116,7 @@ class ReacherEnv(DMControlTaskEnv):
     ## Rewards
     dm_control's sparse reward: 1 while the fingertip overlaps the target (the distance between their
     centres is at most the sum of their radii), else 0. It depends on a distance only, so it is invariant
-    under O(2).
+    under O(2) (tilted or not: gravity breaks the symmetry of the dynamics only).
 
     ## Starting State
     dm_control's: shoulder angle uniform in [-pi, pi], wrist angle uniform in [-160, 160] deg, velocities
@@ -104,12 +134,13 @@ class ReacherEnv(DMControlTaskEnv):
     `gymnasium.make` adds.
 
     ## Arguments
-    ``GMDP/Reacher-easy-v0`` and ``GMDP/Reacher-hard-v0`` fix `task`; the others are passed to
-    `gymnasium.make`, e.g. ``gym.make("GMDP/Reacher-hard-v0", render_mode="rgb_array")``:
+    The ids fix `task` and `tilt`; the others are passed to `gymnasium.make`, e.g.
+    ``gym.make("GMDP/Reacher-hard-v0", render_mode="rgb_array")``:
 
     | Parameter     | Type          | Default  | Description                                                    |
     |---------------|---------------|----------|----------------------------------------------------------------|
     | `task`        | **str**       | `"easy"` | `"easy"` (target radius 0.05 m) or `"hard"` (0.015 m)          |
+    | `tilt`        | **float**     | `0.0`    | tilt of the arm's plane in degrees, in [0, 90]; 0: dm_control's |
     | `render_mode` | **str, None** | `None`   | `None` or `"rgb_array"`                                        |
     | `width`       | **int**       | `320`    | rendered frame width (pixels)                                  |
     | `height`      | **int**       | `240`    | rendered frame height (pixels)                                 |
@@ -117,12 +148,14 @@ class ReacherEnv(DMControlTaskEnv):
 
     ## Version History
     * v0: initial version; rewards are dm_control's ``reacher`` and observations its ``position``,
-      ``to_target`` and ``velocity`` encoded as above (tested side by side with `dm_control.suite.load`).
+      ``to_target`` and ``velocity`` encoded as above (tested side by side with `dm_control.suite.load`);
+      the argument `tilt` and the tilted id were added later (``tilt=0`` is dm_control's model unchanged).
     """
 
     def __init__(
         self,
         task: str = "easy",
+        tilt: float = 0.0,
         render_mode: str | None = None,
         width: int = 320,
         height: int = 240,
@@ -131,9 +164,13 @@ class ReacherEnv(DMControlTaskEnv):
         if task not in TARGET_SIZES:
             raise ValueError(f"task={task!r} is not a reacher task; allowed: {sorted(TARGET_SIZES)}")
         self._target_size = TARGET_SIZES[task]
+        self.tilt = _check_tilt(tilt)
         physics = _dm_reacher.Physics.from_xml_string(*_dm_reacher.get_model_and_assets())
+        if self.tilt:  # tilt 0 leaves dm_control's model untouched
+            t = np.deg2rad(self.tilt)
+            physics.model.opt.gravity[:] = (-_G * np.sin(t), 0.0, -_G * np.cos(t))
         dm_task = _dm_reacher.Reacher(target_size=self._target_size, random=np.random.RandomState(0))
-        super().__init__(physics, dm_task, make_symmetry(), render_mode, width, height, camera_id)
+        super().__init__(physics, dm_task, make_symmetry(self.tilt), render_mode, width, height, camera_id)
         model = physics.model
         self._target_geom = model.name2id("target", "geom")
         self._finger_geom = model.name2id("finger", "geom")

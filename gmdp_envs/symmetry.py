@@ -32,7 +32,7 @@ import numpy as np
 
 from gmdp_envs import escnn_bridge
 from gmdp_envs.group_matrices import GroupMatrices
-from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
+from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_axial_name, parse_planar_name
 
 __all__ = ["KINDS", "Field", "make_fields", "GeometricSymmetry"]
 
@@ -43,6 +43,10 @@ _VECTOR_KINDS = ("vector", "pseudovector")
 ORTHO_ATOL = 1e-6
 _CONTINUOUS = {2: "O(2)", 3: "O(3)"}
 _SO = {2: "SO(2)", 3: "SO(3)"}
+#: The continuous axial 3D groups (Schoenflies): every rotation about z (``Cinf``), and those with the
+#: reflections in the vertical planes (``Cinfv``): what gravity along -z leaves of O(3).
+AXIAL_CONTINUOUS = ("Cinfv", "Cinf")
+_Z = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -149,8 +153,9 @@ class GeometricSymmetry:
     Args:
         dim: 2 or 3, the Euclidean space of the task.
         exact_group: the largest group the MDP is exactly symmetric under: ``"O(2)"``/``"SO(2)"``,
-            ``"D{N}"``, ``"C{N}"`` for ``dim=2``; ``"O(3)"``/``"SO(3)"`` or one of ``"T", "O", "I", "Oh",
-            "Ih"`` for ``dim=3``.
+            ``"D{N}"``, ``"C{N}"`` for ``dim=2``; ``"O(3)"``/``"SO(3)"``, the axial ``"Cinfv"``/``"Cinf"``
+            (rotations about z, with or without the reflections in vertical planes), or a finite group of
+            :meth:`available_groups` for ``dim=3``.
         obs_fields: fields covering the flat observation vector exactly, in order.
         act_fields: fields covering the flat action vector exactly, in order.
 
@@ -189,9 +194,11 @@ class GeometricSymmetry:
             return name
         if self.dim == 2 and parse_planar_name(name) is not None:
             return name
-        if self.dim == 3 and name in GROUPS_3D:
+        if self.dim == 3 and (name in GROUPS_3D or name in AXIAL_CONTINUOUS or parse_axial_name(name) is not None):
             return name
-        finite = "'C{N}', 'D{N}'" if self.dim == 2 else ", ".join(repr(n) for n in GROUPS_3D)
+        if self.dim == 3:
+            allowed_cont += list(AXIAL_CONTINUOUS)
+        finite = "'C{N}', 'D{N}'" if self.dim == 2 else ", ".join(repr(n) for n in GROUPS_3D) + ", 'C{N}', 'C{N}v'"
         raise ValueError(f"unknown exact_group {name!r} for dim {self.dim}; allowed: {allowed_cont} or {finite}")
 
     # ------------------------------------------------------------------ representations
@@ -225,7 +232,8 @@ class GeometricSymmetry:
 
     # ------------------------------------------------------------------ finite groups
     def available_groups(self) -> list[str]:
-        """Finite group names that make sense for this ``dim`` (2D: ``C1..C8, D1..D8``; 3D: ``T, O, I, Oh, Ih``).
+        """Finite group names that make sense for this ``dim`` (2D: ``C1..C8, D1..D8``; 3D: ``T, O, I, Oh, Ih``
+        and the axial ``C1..C8, C1v..C8v``).
 
         In 2D any ``C{N}``/``D{N}`` with ``N >= 1`` is accepted by :meth:`group`; this list is the usual range.
         """
@@ -244,26 +252,41 @@ class GeometricSymmetry:
     def is_exact(self, name: str) -> bool:
         """Whether the finite group ``name`` is a subgroup of :attr:`exact_group` (so the MDP is symmetric under it).
 
-        O(2)/O(3) contain every 2D/3D group, SO(2) every C_N, SO(3) T, O and I; in 2D, D_N contains D_M and C_M
-        iff M divides N, C_N contains C_M iff M divides N; a finite 3D exact group is checked numerically.
+        O(2)/O(3) contain every 2D/3D group, SO(2) every C_N, SO(3) T, O and I; Cinfv the axial groups that
+        fix z (C_N and C_Nv), Cinf the C_N; in 2D, D_N contains D_M and C_M iff M divides N, C_N contains C_M
+        iff M divides N; a finite 3D exact group is checked numerically.
         """
         grp = self.group(name)  # validates the name
         ex = self.exact_group
         if ex == _CONTINUOUS[self.dim]:
             return True
-        if ex == _SO[self.dim]:
-            return bool(np.all(np.linalg.det(grp.elements) > 0))
+        if ex == _SO[self.dim] or ex in AXIAL_CONTINUOUS:
+            return all(self.is_exact_element(g) for g in grp.elements)
         if self.dim == 2:
             kind_ex, n_ex = parse_planar_name(ex)
             kind, n = parse_planar_name(name)
             return n_ex % n == 0 and (kind == "C" or kind_ex == "D")
         return grp.is_subgroup_of(finite_group(ex, 3))
 
+    def is_exact_element(self, g: np.ndarray) -> bool:
+        """Whether the orthogonal matrix ``g`` lies in :attr:`exact_group` (to 1e-6): a symmetry of the MDP."""
+        g = _check_orthogonal(g, self.dim)
+        ex = self.exact_group
+        if ex == _CONTINUOUS[self.dim]:
+            return True
+        rotation = bool(np.linalg.det(g) > 0)
+        if ex == _SO[self.dim]:
+            return rotation
+        if ex in AXIAL_CONTINUOUS:  # g fixes the z axis pointwise (a rotation about z, or a vertical mirror)
+            return bool(np.abs(g @ _Z - _Z).max() <= ORTHO_ATOL) and (rotation or ex == "Cinfv")
+        return finite_group(ex, self.dim).contains(g)
+
     def exact_groups(self) -> list[str]:
         """The finite group names worth testing that are exact.
 
-        O(2): ``C1..C8, D1..D8``; O(3): ``T, O, I, Oh, Ih``; a finite ``D{N}``/``C{N}``: its ``D{M}``/``C{M}``
-        subgroups for every M dividing N (e.g. D4: ``C1, C2, C4, D1, D2, D4``).
+        O(2): ``C1..C8, D1..D8``; O(3): all of :meth:`available_groups`; Cinfv: ``C1..C8, C1v..C8v``; a finite
+        ``D{N}``/``C{N}`` in 2D: its ``D{M}``/``C{M}`` subgroups for every M dividing N (e.g. D4: ``C1, C2, C4,
+        D1, D2, D4``).
         """
         names = list(self.available_groups())
         parsed = parse_planar_name(self.exact_group) if self.dim == 2 else None

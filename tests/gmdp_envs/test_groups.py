@@ -5,15 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_planar_name
+from gmdp_envs.groups import GROUPS_3D, FiniteGroup, finite_group, group_names, parse_axial_name, parse_planar_name
 
 PLANAR = [f"{k}{n}" for k in "CD" for n in (1, 2, 3, 4, 5, 6, 8, 12)]
-ALL = [(n, 2) for n in PLANAR] + [(n, 3) for n in GROUPS_3D]
+AXIAL = [f"C{n}{v}" for v in ("", "v") for n in range(1, 9)]
+ALL = [(n, 2) for n in PLANAR] + [(n, 3) for n in GROUPS_3D] + [(n, 3) for n in AXIAL]
 EXPECTED_ORDER = {"T": 12, "O": 24, "I": 60, "Oh": 48, "Ih": 120}
 PHI = (1.0 + np.sqrt(5.0)) / 2.0
 
 
 def _expected_order(name: str) -> int:
+    if name.endswith("v"):
+        return 2 * int(name[1:-1])
     parsed = parse_planar_name(name)
     if parsed is None:
         return EXPECTED_ORDER[name]
@@ -48,7 +51,7 @@ def test_determinants(name: str, dim: int) -> None:
     dets = np.linalg.det(finite_group(name, dim).elements)
     np.testing.assert_allclose(np.abs(dets), 1.0, atol=1e-12)
     n_reflections = int(np.sum(dets < 0))
-    chiral = name.startswith("C") or name in ("T", "O", "I")
+    chiral = (name.startswith("C") and not name.endswith("v")) or name in ("T", "O", "I")
     assert n_reflections == (0 if chiral else finite_group(name, dim).order // 2)
 
 
@@ -81,6 +84,22 @@ def test_3d_conventions() -> None:
     assert t.is_subgroup_of(o) and t.is_subgroup_of(i) and o.is_subgroup_of(oh) and i.is_subgroup_of(ih)
     assert t.is_subgroup_of(oh) and t.is_subgroup_of(ih)
     assert not o.is_subgroup_of(i) and not i.is_subgroup_of(oh) and not oh.is_subgroup_of(ih)
+
+
+@pytest.mark.parametrize("n", range(1, 9))
+def test_axial_conventions(n: int) -> None:
+    """C_N and C_Nv are the planar C_N and D_N on (x, y) with z fixed: every element fixes the z axis, the
+    reflection y -> -y is element N of C_Nv, and the cube groups contain exactly the axial groups of the cube."""
+    cn, cnv = finite_group(f"C{n}", 3), finite_group(f"C{n}v", 3)
+    for axial, planar in ((cn, finite_group(f"C{n}", 2)), (cnv, finite_group(f"D{n}", 2))):
+        np.testing.assert_array_equal(axial.elements[:, :2, :2], planar.elements)
+        np.testing.assert_array_equal(axial.elements @ [0.0, 0.0, 1.0], np.tile([0.0, 0.0, 1.0], (axial.order, 1)))
+    np.testing.assert_array_equal(cnv.elements[n], np.diag([1.0, -1.0, 1.0]))
+    assert cn.is_subgroup_of(cnv) and not cnv.is_subgroup_of(cn)
+    in_cube = n in (1, 2, 4)
+    assert cnv.is_subgroup_of(finite_group("Oh", 3)) == in_cube and cn.is_subgroup_of(finite_group("O", 3)) == in_cube
+    # the control: a group with an element that moves z (O's quarter turn about x) is not axial
+    assert not finite_group("O", 3).is_subgroup_of(finite_group("C8v", 3))
 
 
 @pytest.mark.parametrize("m", range(1, 9))
@@ -122,8 +141,11 @@ def test_index_and_contains() -> None:
         ("D0", 2, "unknown 2D group 'D0'"),
         ("Z4", 2, "unknown 2D group"),
         ("O", 2, "unknown 2D group"),
-        ("D4", 3, r"unknown 3D group 'D4'; allowed: \['T', 'O', 'I', 'Oh', 'Ih'\]"),
+        ("D4", 3, r"unknown 3D group 'D4'; allowed: \['T', 'O', 'I', 'Oh', 'Ih'\] or 'C\{N\}', 'C\{N\}v' with 1 <= N <= 8"),
         ("O(3)", 3, "unknown 3D group"),
+        ("C9v", 3, "unknown 3D group 'C9v'"),
+        ("C0", 3, "unknown 3D group 'C0'"),
+        ("C4v", 2, "unknown 2D group 'C4v'"),
         ("C4", 4, "dim must be 2 or 3"),
     ],
 )
@@ -134,7 +156,9 @@ def test_bad_names(name: str, dim: int, match: str) -> None:
 
 def test_group_names_and_parsing() -> None:
     assert group_names(2)[:3] == ["C1", "C2", "C3"] and group_names(2)[-1] == "D8" and len(group_names(2)) == 16
-    assert group_names(3) == ["T", "O", "I", "Oh", "Ih"]
+    assert group_names(3) == ["T", "O", "I", "Oh", "Ih", *AXIAL]
+    assert parse_axial_name("C8v") == (8, True) and parse_axial_name("C3") == (3, False)
+    assert parse_axial_name("C9") is None and parse_axial_name("D4") is None and parse_axial_name(None) is None
     assert parse_planar_name("D12") == ("D", 12)
     assert parse_planar_name("D01") is None and parse_planar_name("Oh") is None and parse_planar_name(4) is None
     with pytest.raises(ValueError, match="dim must be 2 or 3"):
@@ -159,7 +183,7 @@ def _is_signed_permutation(m: np.ndarray) -> bool:
 def test_signed_permutation_elements_are_exact() -> None:
     """Quarter turns and the cube group are exact signed permutations (no 6e-17 residue to pollute exactness
     tests); the control: matrices that are not signed permutations fail the same check."""
-    for name, dim in [("D4", 2), ("C4", 2), ("D2", 2), ("O", 3), ("Oh", 3), ("T", 3)]:
+    for name, dim in [("D4", 2), ("C4", 2), ("D2", 2), ("O", 3), ("Oh", 3), ("T", 3), ("C4v", 3), ("C2", 3)]:
         el = finite_group(name, dim).elements
         assert all(_is_signed_permutation(g) for g in el), name
     assert not any(_is_signed_permutation(np.array(m)) for m in (

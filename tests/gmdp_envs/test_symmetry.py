@@ -12,6 +12,9 @@ from gmdp_envs.groups import finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
 
+AXIAL = [f"C{n}{v}" for v in ("", "v") for n in range(1, 9)]
+
+
 def reacher_like(exact: str = "O(2)") -> GeometricSymmetry:
     """The reacher's layout: (cos, sin) shoulder, cos/sin wrist, to_target, two joint velocities; two torques."""
     obs = make_fields(
@@ -198,14 +201,14 @@ def test_group_lookup_and_errors() -> None:
     assert sym3.group("Ih").order == 120
     with pytest.raises(ValueError, match=r"unknown group 'Oh' for dim 2; available: \['C1', .*'D8'\]"):
         sym2.group("Oh")
-    with pytest.raises(ValueError, match=r"unknown group 'D4' for dim 3; available: \['T', 'O', 'I', 'Oh', 'Ih'\]"):
+    with pytest.raises(ValueError, match=r"unknown group 'D4' for dim 3; available: \['T', 'O', 'I', 'Oh', 'Ih', 'C1', "):
         sym3.group("D4")
     with pytest.raises(ValueError, match="unknown group"):
-        sym3.is_exact("C4")
+        sym3.is_exact("C9v")
     with pytest.raises(ValueError, match="unknown group"):
         sym2.rho_obs_group("bogus")
     assert sym2.available_groups() == [f"C{n}" for n in range(1, 9)] + [f"D{n}" for n in range(1, 9)]
-    assert sym3.available_groups() == ["T", "O", "I", "Oh", "Ih"]
+    assert sym3.available_groups() == ["T", "O", "I", "Oh", "Ih", *AXIAL]
 
 
 def test_exact_groups_lists() -> None:
@@ -214,9 +217,13 @@ def test_exact_groups_lists() -> None:
     assert point_mass_2d("D12").exact_groups() == [f"{k}{m}" for k in "CD" for m in (1, 2, 3, 4, 6, 12)]
     assert reacher_like("O(2)").exact_groups() == [f"C{n}" for n in range(1, 9)] + [f"D{n}" for n in range(1, 9)]
     assert reacher_like("SO(2)").exact_groups() == [f"C{n}" for n in range(1, 9)]
-    assert spatial("O(3)").exact_groups() == ["T", "O", "I", "Oh", "Ih"]
-    assert spatial("SO(3)").exact_groups() == ["T", "O", "I"]
-    assert spatial("Oh").exact_groups() == ["T", "O", "Oh"]
+    assert spatial("O(3)").exact_groups() == ["T", "O", "I", "Oh", "Ih", *AXIAL]
+    assert spatial("SO(3)").exact_groups() == ["T", "O", "I", *AXIAL[:8]]
+    assert spatial("Oh").exact_groups() == ["T", "O", "Oh", "C1", "C2", "C4", "C1v", "C2v", "C4v"]
+    # gravity along z: only the groups that fix the z axis
+    assert spatial("Cinfv").exact_groups() == AXIAL
+    assert spatial("Cinf").exact_groups() == AXIAL[:8]
+    assert spatial("C4v").exact_groups() == ["C1", "C2", "C4", "C1v", "C2v", "C4v"]
 
 
 @pytest.mark.parametrize("exact", [f"{k}{n}" for k in "CD" for n in range(1, 9)] + ["O(2)", "SO(2)"])
@@ -231,14 +238,18 @@ def test_is_exact_matches_numeric_subgroup_check_2d(exact: str) -> None:
         assert (name in sym.exact_groups()) == expected
 
 
-@pytest.mark.parametrize("exact", ["O(3)", "SO(3)", "T", "O", "I", "Oh", "Ih"])
+@pytest.mark.parametrize("exact", ["O(3)", "SO(3)", "T", "O", "I", "Oh", "Ih", "Cinfv", "Cinf", "C8v", "C4"])
 def test_is_exact_matches_numeric_subgroup_check_3d(exact: str) -> None:
     sym = spatial(exact)
     for name in sym.available_groups():
+        elements = sym.group(name).elements
         if exact == "O(3)":
             expected = True
         elif exact == "SO(3)":
-            expected = bool(np.all(np.linalg.det(sym.group(name).elements) > 0))
+            expected = bool(np.all(np.linalg.det(elements) > 0))
+        elif exact.startswith("Cinf"):  # every element fixes z (and is a rotation, for Cinf)
+            expected = bool(np.allclose(elements[:, :, 2], [0.0, 0.0, 1.0]) and np.allclose(elements[:, 2], [0, 0, 1])
+                            and (exact == "Cinfv" or np.all(np.linalg.det(elements) > 0)))
         else:
             expected = sym.group(name).is_subgroup_of(sym.group(exact))
         assert sym.is_exact(name) == expected, (exact, name)
@@ -271,3 +282,22 @@ def test_import_is_numpy_only() -> None:
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_is_exact_element() -> None:
+    """Element by element: gravity along z keeps rotations about z and vertical mirrors, nothing else."""
+    c, s = np.cos(0.3), np.sin(0.3)
+    about_z = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # not in any finite group listed
+    about_x = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    mirror_xz, mirror_xy = np.diag([1.0, -1.0, 1.0]), np.diag([1.0, 1.0, -1.0])
+    cases = {"Cinfv": (True, False, True, False), "Cinf": (True, False, False, False),
+             "O(3)": (True, True, True, True), "SO(3)": (True, True, False, False),
+             "C4v": (False, False, True, False), "Oh": (False, False, True, True)}
+    for exact, want in cases.items():
+        sym = spatial(exact)
+        got = tuple(sym.is_exact_element(g) for g in (about_z, about_x, mirror_xz, mirror_xy))
+        assert got == want, exact
+    assert point_mass_2d("D1").is_exact_element(np.diag([1.0, -1.0]))
+    assert not point_mass_2d("D1").is_exact_element(np.diag([-1.0, 1.0]))
+    with pytest.raises(ValueError, match="orthogonal"):
+        spatial("Cinfv").is_exact_element(2 * np.eye(3))
