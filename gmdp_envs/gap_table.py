@@ -47,7 +47,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--kwargs", default="{}", help="JSON gym.make kwargs for every id, e.g. '{\"max_force\": 6}'")
     parser.add_argument("--sweep", default=None,
                         help="NAME=V1,V2,...: one row per value of the gym.make kwarg NAME, e.g. gravity=0,1,9.81")
-    parser.add_argument("--n-states", type=int, default=8)
+    parser.add_argument("--n-states", type=int, default=8, help="start states drawn from each env's initial states")
+    parser.add_argument("--states", default=None,
+                        help="JSON list of start states to use instead (every env's observation size)")
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -59,18 +61,33 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"--kwargs is not JSON: {e}")
     if not isinstance(fixed, dict):
         parser.error("--kwargs must be a JSON object")
+    states = None
+    if args.states is not None:
+        try:
+            states = json.loads(args.states)
+        except json.JSONDecodeError as e:
+            parser.error(f"--states is not JSON: {e}")
     variants = [fixed]
     if args.sweep:
         name, sep, values = args.sweep.partition("=")
         if not sep or not values:
             parser.error(f"--sweep must be NAME=V1,V2,..., got {args.sweep!r}")
-        variants = [{**fixed, name: float(v)} for v in values.split(",")]
-    print(HEADER)
+        try:
+            variants = [{**fixed, name: float(v)} for v in values.split(",")]
+        except ValueError:
+            parser.error(f"--sweep values must be numbers, got {values!r}")
+    import gymnasium as gym  # noqa: PLC0415
+
+    rows = []
     for env_id in args.env_ids:
         for kw in variants:
-            for row in gap_rows(env_id, args.groups.split(","), kw, n_states=args.n_states, horizon=args.horizon,
-                                seed=args.seed):
-                print(row)
+            try:
+                rows += gap_rows(env_id, args.groups.split(","), kw, n_states=args.n_states, horizon=args.horizon,
+                                 seed=args.seed, states=states)
+            except (ValueError, TypeError, gym.error.Error) as e:  # bad ids, kwargs, groups: one line
+                parser.error(f"{env_id} {kw}: {e}")
+    print(HEADER)
+    print("\n".join(rows))
 
 
 if __name__ == "__main__":

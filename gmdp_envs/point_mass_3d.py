@@ -114,7 +114,7 @@ def _check_gravity(gravity: float, max_force: float) -> tuple[float, float]:
     """``(gravity, max_force)`` as floats; ValueError unless the motors can hold a ball up against gravity."""
     g, f = float(gravity), float(max_force)
     if not (np.isfinite(g) and 0.0 <= g <= MAX_GRAVITY):
-        raise ValueError(f"gravity must be in [0, {MAX_GRAVITY}] m/s^2 (along -z), got {gravity!r}")
+        raise ValueError(f"gravity must be in [0, {MAX_GRAVITY:g}] m/s^2 (along -z), got {gravity!r}")
     if not (np.isfinite(f) and f > 0.0):
         raise ValueError(f"max_force must be a positive force in N, got {max_force!r}")
     if f <= BALL_MASS * g:

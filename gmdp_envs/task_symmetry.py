@@ -68,12 +68,14 @@ def _rollout(base: Any, state: np.ndarray, actions: np.ndarray) -> tuple[np.ndar
     return np.asarray(obs, np.float64), np.asarray(rewards, np.float64)
 
 
-def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, seed: int = 0) -> SymmetryGap:
+def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, seed: int = 0,
+                 states: np.ndarray | None = None) -> SymmetryGap:
     """Equivariance error of the dynamics and of the reward of ``env`` under every element of ``group``.
 
     Start states: the env's initial states ``reset(seed=seed + i)``, each after ``i`` random steps (so
-    later ones move), for ``i < n_states``; actions uniform in the action space (drawn from ``seed``), the
-    same for every element. Each element's rollout starts at ``rho_obs(g) s`` through
+    later ones move), for ``i < n_states``, or the given ``states``; actions uniform in the action space
+    (drawn from ``seed``), the same for every element. The reward gap is only as large as the rewards the
+    rollouts see: far from a point mass's target, where the reward is ~0, it is ~0 for every element. Each element's rollout starts at ``rho_obs(g) s`` through
     ``reset(options={"state": ...})``, which every GMDP env supports. The env is reset (its episode is
     lost). A 0/1 reward (the reacher's) can flip where a step lands on its boundary to float rounding.
 
@@ -83,6 +85,7 @@ def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, see
         n_states: number of start states.
         horizon: steps per rollout.
         seed: seeds the start states and the actions.
+        states: ``(n, obs_dim)`` start states to use instead of drawing ``n_states`` (e.g. near the target).
 
     Raises:
         ValueError: an env without a symmetry, an unknown group, or a non-positive count.
@@ -96,13 +99,18 @@ def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, see
     elements = sym.group(group).elements
     rng = np.random.default_rng(seed)
     low, high = base.action_space.low, base.action_space.high
-    starts, plans = [], []
-    for i in range(n_states):
-        obs, _ = base.reset(seed=seed + i)
-        for a in rng.uniform(low, high, (i, len(low))):
-            obs = base.step(a)[0]
-        starts.append(np.asarray(obs, np.float64))
-        plans.append(rng.uniform(low, high, (horizon, len(low))))
+    if states is not None:
+        starts = list(np.asarray(states, np.float64).reshape(-1, sym.obs_dim))
+        if not starts:
+            raise ValueError(f"states must hold at least one state of size {sym.obs_dim}")
+    else:
+        starts = []
+        for i in range(n_states):
+            obs, _ = base.reset(seed=seed + i)
+            for a in rng.uniform(low, high, (i, len(low))):
+                obs = base.step(a)[0]
+            starts.append(np.asarray(obs, np.float64))
+    plans = [rng.uniform(low, high, (horizon, len(low))) for _ in starts]
     dynamics, reward = np.zeros(len(elements)), np.zeros(len(elements))
     for state, actions in zip(starts, plans):
         ref_obs, ref_rew = _rollout(base, state, actions)
@@ -112,4 +120,4 @@ def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, see
             dynamics[k] = max(dynamics[k], float(np.abs(g_obs - ref_obs @ r_obs.T).max()))
             reward[k] = max(reward[k], float(np.abs(g_rew - ref_rew).max()))
     exact = np.array([sym.is_exact_element(g) for g in elements])
-    return SymmetryGap(str(group), elements, exact, dynamics, reward, n_states, horizon)
+    return SymmetryGap(str(group), elements, exact, dynamics, reward, len(starts), horizon)

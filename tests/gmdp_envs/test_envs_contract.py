@@ -25,6 +25,9 @@ def test_registered_ids() -> None:
         "GMDP/PointMass3D-3ball-v0",
         "GMDP/PointMass3D-5ball-v0",
         "GMDP/PointMass3D-1ball-small-v0",
+        "GMDP/PointMass3D-1ball-gravity-v0",
+        "GMDP/PointMass3D-1ball-gravity-mild-v0",
+        "GMDP/Reacher-easy-tilted-v0",
     }
     assert set(IDS) == expected
     for env_id in (*IDS, "GMDP/PointMass3D-v0"):
@@ -42,6 +45,9 @@ def test_registered_ids() -> None:
         ("GMDP/PointMass3D-3ball-v0", "O(3)", 18, 9),
         ("GMDP/PointMass3D-5ball-v0", "O(3)", 30, 15),
         ("GMDP/PointMass3D-1ball-small-v0", "O(3)", 6, 3),
+        ("GMDP/PointMass3D-1ball-gravity-v0", "Cinfv", 6, 3),
+        ("GMDP/PointMass3D-1ball-gravity-mild-v0", "Cinfv", 6, 3),
+        ("GMDP/Reacher-easy-tilted-v0", "D1", 8, 2),
     ],
 )
 def test_spaces_and_symmetry(env_id: str, group: str, obs_dim: int, act_dim: int) -> None:
@@ -208,9 +214,61 @@ def test_point_mass_3d_parameters_and_errors() -> None:
         ({"n_balls": 2.5}, "n_balls"),
         ({"target_size": -0.1}, "target_size"),
         ({"target_size": float("nan")}, "target_size"),
+        ({"gravity": -1.0}, r"gravity must be in \[0, 100\] m/s\^2"),
+        ({"gravity": float("inf"), "max_force": 1e9}, "gravity must be"),
+        ({"max_force": 0.0}, "max_force must be a positive force"),
+        # the default 0.1 N motors cannot hold a 0.3 kg ball up against g = 1: said, with the fix
+        ({"gravity": 1.0}, r"max_force=0.1 N cannot hold a ball against gravity=1: .* 0.3 N .*max_force=6"),
+        ({"gravity": 9.81, "max_force": 2.9}, "cannot hold a ball"),
     ]:
-        with pytest.raises(ValueError, match=match):
+        with pytest.raises(ValueError, match=match) as err:
             gym.make("GMDP/PointMass3D-v0", **kwargs)
+        assert len(str(err.value).splitlines()) == 1
+    env = gym.make("GMDP/PointMass3D-v0", gravity=2.5, max_force=1.0)
+    assert env.unwrapped.symmetry.exact_group == "Cinfv" and env.unwrapped.gravity == 2.5
+    np.testing.assert_array_equal(env.unwrapped.physics.model.opt.gravity, [0.0, 0.0, -2.5])
+    np.testing.assert_array_equal(env.unwrapped.physics.model.actuator_gear[:, 0], 1.0)
+
+
+@pytest.mark.parametrize("env_id,gravity", [("GMDP/PointMass3D-1ball-gravity-v0", 9.81),
+                                            ("GMDP/PointMass3D-1ball-gravity-mild-v0", 1.0)])
+def test_point_mass_3d_gravity_ids(env_id: str, gravity: float) -> None:
+    """Gravity along -z with 6 N motors: a ball at rest falls at g, and the motors can hold it still."""
+    env = gym.make(env_id).unwrapped
+    model = env.physics.model
+    np.testing.assert_array_equal(model.opt.gravity, [0.0, 0.0, -gravity])
+    np.testing.assert_array_equal(model.actuator_gear[:, 0], point_mass_3d.GRAVITY_MAX_FORCE)
+    sym = env.symmetry
+    assert sym.exact_group == "Cinfv" and not sym.is_exact("O") and not sym.is_exact("I") and sym.is_exact("C8v")
+    start = np.zeros(6)
+    env.reset(options={"state": start})
+    obs = env.step(np.zeros(3))[0]
+    assert obs[5] < -0.5 * gravity * 0.02 and np.all(obs[3:5] == 0.0)  # falls along -z only
+    hover = point_mass_3d.BALL_MASS * gravity / point_mass_3d.GRAVITY_MAX_FORCE
+    env.reset(options={"state": start})
+    for _ in range(50):
+        obs = env.step(np.array([0.0, 0.0, hover]))[0]
+    np.testing.assert_allclose(obs, 0.0, atol=1e-9)  # the weight exactly held: the ball stays at the target
+
+
+def test_reacher_tilt() -> None:
+    """tilt 0 is dm_control's gravity (along the joints' axis); the tilted id has 9.81 sin(10 deg) along -x."""
+    level = gym.make("GMDP/Reacher-easy-v0").unwrapped
+    np.testing.assert_array_equal(level.physics.model.opt.gravity, [0.0, 0.0, -9.81])
+    tilted = gym.make("GMDP/Reacher-easy-tilted-v0").unwrapped
+    t = np.deg2rad(10.0)
+    np.testing.assert_allclose(tilted.physics.model.opt.gravity, [-9.81 * np.sin(t), 0.0, -9.81 * np.cos(t)])
+    assert tilted.tilt == 10.0 and tilted.symmetry.exact_group == "D1" and tilted.symmetry.exact_groups() == ["C1", "D1"]
+    # unactuated, the arm swings downhill (towards -x): from pointing along +y, the shoulder angle grows
+    state = np.array([0.0, 1.0, 1.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    for env, moves in ((level, False), (tilted, True)):
+        env.reset(options={"state": state})
+        for _ in range(10):
+            obs = env.step(np.zeros(2))[0]
+        assert (np.arctan2(obs[1], obs[0]) > np.pi / 2 + 1e-3) == moves
+    for bad in (-1.0, 91.0, float("nan")):
+        with pytest.raises(ValueError, match=r"tilt must be an angle in degrees in \[0, 90\]"):
+            gym.make("GMDP/Reacher-easy-v0", tilt=bad)
 
 
 def test_point_mass_3d_radial_clip_and_reward() -> None:
