@@ -30,12 +30,13 @@ needs_escnn = pytest.mark.skipif(importlib.util.find_spec("escnn") is None,
                                  reason="the escnn backend needs escnn (pip install 'gmdp[escnn]')")
 
 ENV_2D, ENV_3D, ENV_REACHER = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0", "GMDP/Reacher-easy-v0"
-# rho_A is a signed permutation for D4 and O on the point masses and for every group on the reacher
-# (TD-MPC's box geometry), and not for D8 on PointMass2D or I (field geometry): both planners are covered.
+ENV_GRAVITY = "GMDP/PointMass3D-1ball-gravity-v0"
+# rho_A is a signed permutation for D4, O and C4v on the point masses and for every group on the reacher
+# (TD-MPC's box geometry), and not for D8 on PointMass2D, I or C8v (field geometry): both planners are covered.
 CASES = [(ENV_2D, "D4", "escnn"), (ENV_2D, "D8", "escnn"), (ENV_3D, "O", "escnn"), (ENV_3D, "I", "escnn"),
          (ENV_2D, "D4", "fourier"), (ENV_2D, "D8", "fourier"), (ENV_3D, "O", "fourier"), (ENV_3D, "I", "fourier"),
-         (ENV_REACHER, "D8", "fourier")]
-SIGNED_PERMUTATION = {(ENV_2D, "D4"), (ENV_3D, "O"), (ENV_REACHER, "D8")}
+         (ENV_REACHER, "D8", "fourier"), (ENV_GRAVITY, "C4v", "fourier"), (ENV_GRAVITY, "C8v", "fourier")]
+SIGNED_PERMUTATION = {(ENV_2D, "D4"), (ENV_3D, "O"), (ENV_REACHER, "D8"), (ENV_GRAVITY, "C4v")}
 IDS = [f"{e.split('/')[1].split('-v')[0]}-{g}-{b}" for e, g, b in CASES]
 BACKENDS = [pytest.param("escnn", marks=needs_escnn), "fourier"]
 # The same checks on the compiled planner (compile=True: the value estimate under torch.compile); slow, as
@@ -411,6 +412,28 @@ def test_fourier_icosahedral_agent_trains_on_pointmass3d():
     assert logs and all(np.isfinite(r["total_loss"]) for r in logs if "total_loss" in r)
     assert any(not torch.equal(a, b) for a, b in zip(before, agent.model.parameters()))
     assert all(isinstance(c.net, FourierMLP) for c in agent.model.components.values())
+
+
+def test_axial_group_agent_trains_on_the_gravity_env():
+    """eq-tdmpc on PointMass3D with gravity: "auto" is C8v (the largest exact axial group the fourier backend
+    takes, no warning), the broken O warns, C4 (complex irreps, no escnn bridge for axial groups) is a one-line
+    error, and a C8v agent trains at preset smoke."""
+    env = gym.make(ENV_GRAVITY)
+    with pytest.warns(UserWarning, match=r"group O is not a symmetry of this env \(its exact group is Cinfv\)"):
+        agents.make("eq-tdmpc", env, preset="smoke", group="O", **TINY)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the exact axial groups do not warn
+        assert agents.make("eq-tdmpc", env, preset="smoke", **TINY).config.group == "C8v"
+        agent = agents.make("eq-tdmpc", env, preset="smoke", seed=0, group="C8v", seed_steps=20, log_every=10)
+    with pytest.raises(ValueError, match="no axial 3D groups") as err:
+        agents.make("eq-tdmpc", env, preset="smoke", group="C4", **TINY)
+    assert len(str(err.value).splitlines()) == 1
+    assert agent.config.backend == "fourier" and agent.eq_spaces.order == 16
+    before = [p.detach().clone() for p in agent.model.parameters()]
+    logs: list[dict] = []
+    agent.learn(env, 200, log=logs.append)
+    assert agent.n_updates > 20 and logs and all(np.isfinite(r["total_loss"]) for r in logs if "total_loss" in r)
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.model.parameters()))
 
 
 def test_fourier_checkpoint_of_other_bases_is_refused(tmp_path):

@@ -1,6 +1,6 @@
 """Tests of the irrep-basis ("fourier") equivariant MLP backend, built on numpy groups (no escnn needed).
 
-What is tested: exact equivariance for every element of D2, D4, D8, O, I, Oh, Ih (float32, 1e-4), the
+What is tested: exact equivariance for every element of D2, D4, D8, O, I, Oh, Ih, C4v, C8v (float32, 1e-4), the
 initialization distribution, the hand-written kernels against composite torch ops, vmap over stacked
 parameters, no stale state after in-place updates, the segment logic, and the errors for unsupported
 groups and bad input. Agreement with escnn (same span, counts, init distribution, whole networks):
@@ -22,7 +22,7 @@ from agents.equivariant import irreps
 from agents.equivariant.fourier_mlp import FourierLinear, FourierMLP
 from gmdp_envs.symmetry import GeometricSymmetry, make_fields
 
-GROUPS = ("D2", "D4", "D8", "O", "I", "Oh", "Ih")
+GROUPS = ("D2", "D4", "D8", "O", "I", "Oh", "Ih", "C4v", "C8v")
 OBS_2D = [("pos", "vector"), ("vel", "vector"), ("cos", "scalar"), ("sin", "pseudoscalar")]
 OBS_3D = [("pos", "vector"), ("vel", "vector"), ("spin", "pseudovector"), ("c", "scalar"), ("s", "pseudoscalar")]
 ACT_2D = [("torque", "pseudoscalar"), ("force", "vector")]
@@ -31,7 +31,7 @@ ACT_3D = [("force", "vector"), ("torque", "pseudovector")]
 
 def symmetry(name: str) -> GeometricSymmetry:
     """An O(d)-symmetric obs/act layout like the envs' (every field kind) for the group ``name``."""
-    dim = 2 if name.startswith("D") else 3
+    dim = 2 if name.startswith("D") else 3  # C{N}v: the axial 3D groups
     obs, act = (OBS_2D, ACT_2D) if dim == 2 else (OBS_3D, ACT_3D)
     return GeometricSymmetry(dim, f"O({dim})", make_fields(obs, dim), make_fields(act, dim))
 

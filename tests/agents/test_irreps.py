@@ -1,6 +1,6 @@
 """agents.equivariant.irreps: real irreps, regular and field representations of finite groups, numpy only.
 
-What is tested, for every element of C1, C2, D1..D8, O, I, Oh, Ih: each irrep is an orthogonal
+What is tested, for every element of C1, C2, D1..D8, O, I, Oh, Ih and the axial 3D C2, C1v..C8v: each irrep is an orthogonal
 homomorphism, the characters are orthonormal and complete (one irrep per conjugacy class, sum of d^2 =
 |G|), the regular representation is the left multiplication and its change of basis block-diagonalizes
 it into the listed irreps, every field kind decomposes exactly; the construction is deterministic (also
@@ -22,7 +22,8 @@ from gmdp_envs.groups import finite_group
 from gmdp_envs.symmetry import KINDS, GeometricSymmetry
 
 GROUPS = [("C1", 2), ("C2", 2), ("D1", 2), ("D2", 2), ("D3", 2), ("D4", 2), ("D6", 2), ("D8", 2),
-          ("O", 3), ("I", 3), ("Oh", 3), ("Ih", 3)]
+          ("O", 3), ("I", 3), ("Oh", 3), ("Ih", 3),
+          ("C2", 3), ("C1v", 3), ("C2v", 3), ("C3v", 3), ("C4v", 3), ("C8v", 3)]  # axial: what gravity leaves
 IDS = [g for g, _ in GROUPS]
 
 
@@ -126,7 +127,7 @@ def test_deterministic_within_and_across_processes():
     assert irreps.irrep_group(fg) is irreps.irrep_group(finite_group("O", 3))  # cached per element set
 
 
-@pytest.mark.parametrize("name,dim", [("C3", 2), ("C4", 2), ("C8", 2), ("T", 3)])
+@pytest.mark.parametrize("name,dim", [("C3", 2), ("C4", 2), ("C8", 2), ("T", 3), ("C4", 3), ("C8", 3)])
 def test_groups_with_complex_type_irreps_are_refused(name, dim):
     with pytest.raises(ValueError, match=f'{name} has complex or quaternionic irreps: use backend="escnn"'):
         irreps.IrrepGroup(finite_group(name, dim))

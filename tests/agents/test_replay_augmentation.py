@@ -16,6 +16,7 @@ import gmdp_envs  # noqa: F401  (registers the envs)
 from agents.tdmpc.buffer import EpisodeReplayBuffer
 
 ENV2D, ENV3D = "GMDP/PointMass2D-v0", "GMDP/PointMass3D-1ball-v0"
+ENV_GRAVITY = "GMDP/PointMass3D-1ball-gravity-v0"
 # Tiny and quick (as in test_tdmpc_agent): planning from agent step 20 on, updates from then on.
 FAST = dict(seed_steps=20, seed_updates=5, horizon_schedule_steps=40, std_schedule_steps=40, batch_size=16,
             num_samples=16, num_elites=4, iterations=2, mixture_coef=0.25)
@@ -127,6 +128,24 @@ def test_group_errors_and_inexact_warning_point_at_the_caller() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # exact groups do not warn
         agents.make("sac", env2, preset="smoke", augment="D4")
+
+
+def test_tdmpc_aug_with_the_axial_group_on_the_gravity_env() -> None:
+    """tdmpc-aug on PointMass3D with gravity: "auto" is C8v (what gravity leaves, exact: no warning), the broken
+    O warns, and a smoke run trains on batches augmented by C8v's 16 elements."""
+    env = gym.make(ENV_GRAVITY)
+    with pytest.warns(UserWarning, match=r"group O is not a symmetry of this env \(its exact group is Cinfv\)"):
+        agents.make("tdmpc-aug", env, preset="smoke", augment="O")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        agent = agents.make("tdmpc-aug", env, preset="smoke", seed=0, **FAST)
+        assert agents.make("tdmpc-aug", env, preset="smoke", augment="C8v").config.augment == "C8v"
+    assert agent.config.augment == "C8v" and agent.buffer.augment.order == 16
+    rows: list[dict] = []
+    agent.learn(env, 200, log=rows.append)
+    assert agent.n_updates > 10 and all(np.isfinite(r["total_loss"]) for r in rows if "total_loss" in r)
+    batch = agent.buffer.sample(32, torch.Generator().manual_seed(0))
+    assert len(set(batch["elements"].tolist())) > 4  # sequences seen under many elements of C8v
 
 
 def _train_sac(**kw) -> tuple[np.ndarray, list[dict]]:

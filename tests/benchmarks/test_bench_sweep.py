@@ -139,6 +139,24 @@ def test_sweep_store_contents(sweep: Path) -> None:
 
 
 @pytest.mark.slow
+def test_axial_group_sweep_on_the_gravity_env(tmp_path: Path) -> None:
+    """eq-tdmpc and tdmpc-aug with C8v, the largest exact axial group, on PointMass3D with gravity."""
+    out = tmp_path / "gravity-runs"
+    r = bench("run", "--algos", "eq-tdmpc:C8v,tdmpc-aug:C8v", "--envs", "GMDP/PointMass3D-1ball-gravity-v0",
+              "--out", str(out), *TINY)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "2 done" in r.stdout and "not a symmetry" not in r.stderr  # C8v is exact: no inexact-group warning
+    runs = benchmarks.load_runs(out)
+    assert sorted(runs["label"]) == ["eq-tdmpc-C8v", "tdmpc-aug-C8v"] and set(runs["status"]) == {"done"}
+    configs = {lab: json.loads((Path(p) / "run.json").read_text())["config"] for lab, p in zip(runs["label"], runs["path"])}
+    assert configs["eq-tdmpc-C8v"]["group"] == "C8v" and configs["eq-tdmpc-C8v"]["backend"] == "fourier"
+    assert configs["tdmpc-aug-C8v"]["augment"] == "C8v"
+    df = benchmarks.load(out)
+    assert set(df["equivariance_group"]) == {"C8v"}  # probed under the group the env keeps
+    assert df.loc[df["label"] == "eq-tdmpc-C8v", "equivariance_max"].max() < 1e-4
+
+
+@pytest.mark.slow
 def test_rerun_skips_done_runs(sweep: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in sweep.glob("*/eval.csv")}
     r = bench("run", "--algos", "eq-tdmpc:O,tdmpc", "--envs", ENV3D, "--seeds", "2", "--out", str(sweep), *TINY)
