@@ -19,8 +19,9 @@ fields' kinds) with numpy alone, so the backend needs no escnn:
   ``Q[g, (rho, k, i)] = sqrt(d_rho / |G|) rho(g)[i, k]`` (copy ``k`` of ``rho``, coordinate ``i``).
 * A field's change of basis is made of orthonormal intertwiners from the irreps (group averages).
 
-Only groups whose irreps are all of real type are handled (D_N, O, I, Oh, Ih, C1, C2); the others
-(C_N for N >= 3, T) raise a ``ValueError`` that points to the escnn backend.
+Only groups whose irreps are all of real type are handled (D_N, O, I, Oh, Ih, C1, C2, and in 3D the axial
+C_Nv, which are D_N acting on (x, y) with z fixed: the groups gravity along z leaves); the others (C_N for
+N >= 3, T) raise a ``ValueError`` that points to the escnn backend.
 
 :class:`IrrepGroup`, :class:`Irrep` and :class:`Representation` offer the part of escnn's group and
 representation interface that the fourier backend and the parameter counting read (``order()``,

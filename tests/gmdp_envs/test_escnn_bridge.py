@@ -37,6 +37,9 @@ def test_without_escnn_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch
             call()
     with pytest.raises(ValueError, match="no tetrahedral group T"):  # what escnn lacks is said first
         every_kind(3).to_escnn("T")
+    for axial in ("C4", "C8v"):  # so are the axial 3D groups, which the bridge does not provide
+        with pytest.raises(ValueError, match=rf"no axial 3D groups \({axial}\).*use backend='fourier'"):
+            every_kind(3).to_escnn(axial)
 
 
 def _worst_disagreement(sym: GeometricSymmetry, declared: GeometricSymmetry, name: str) -> float:
