@@ -27,8 +27,6 @@ TILTED_EXACT_GROUP = "D1"
 #: The tilt of ``GMDP/Reacher-easy-tilted-v0`` (degrees): holding the outstretched arm level takes a third
 #: of the shoulder's torque.
 TILTED_DEGREES = 10.0
-#: MuJoCo's gravity (m/s^2), which dm_control's reacher keeps along -z, the joints' axis.
-_G = 9.81
 #: dm_control's target radius per task.
 TARGET_SIZES = {"easy": _dm_reacher._BIG_TARGET, "hard": _dm_reacher._SMALL_TARGET}
 OBS_SPEC = (
@@ -167,8 +165,8 @@ class ReacherEnv(DMControlTaskEnv):
         self.tilt = _check_tilt(tilt)
         physics = _dm_reacher.Physics.from_xml_string(*_dm_reacher.get_model_and_assets())
         if self.tilt:  # tilt 0 leaves dm_control's model untouched
-            t = np.deg2rad(self.tilt)
-            physics.model.opt.gravity[:] = (-_G * np.sin(t), 0.0, -_G * np.cos(t))
+            g, t = float(np.linalg.norm(physics.model.opt.gravity)), np.deg2rad(self.tilt)  # 9.81 along -z
+            physics.model.opt.gravity[:] = (-g * np.sin(t), 0.0, -g * np.cos(t))
         dm_task = _dm_reacher.Reacher(target_size=self._target_size, random=np.random.RandomState(0))
         super().__init__(physics, dm_task, make_symmetry(self.tilt), render_mode, width, height, camera_id)
         model = physics.model

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import gmdp_envs
-from gmdp_envs import point_mass_3d
+from gmdp_envs import point_mass_3d, reacher
 
 IDS = gmdp_envs.ENV_IDS
 
@@ -258,7 +258,7 @@ def test_reacher_tilt() -> None:
     tilted = gym.make("GMDP/Reacher-easy-tilted-v0").unwrapped
     t = np.deg2rad(10.0)
     np.testing.assert_allclose(tilted.physics.model.opt.gravity, [-9.81 * np.sin(t), 0.0, -9.81 * np.cos(t)])
-    assert tilted.tilt == 10.0 and tilted.symmetry.exact_group == "D1" and tilted.symmetry.exact_groups() == ["C1", "D1"]
+    assert tilted.tilt == reacher.TILTED_DEGREES == 10.0 and tilted.symmetry.exact_group == "D1" and tilted.symmetry.exact_groups() == ["C1", "D1"]
     # unactuated, the arm swings downhill (towards -x): from pointing along +y, the shoulder angle grows
     state = np.array([0.0, 1.0, 1.0, 0.0, 0.1, 0.0, 0.0, 0.0])
     for env, moves in ((level, False), (tilted, True)):
