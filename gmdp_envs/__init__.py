@@ -6,17 +6,17 @@ Importing this package registers every task with Gymnasium::
     env = gym.make("GMDP/PointMass3D-5ball-v0")
     print(env.unwrapped.symmetry)      # group, observation and action fields
 
-| id                                  | exact group | task                                  |
-|-------------------------------------|-------------|---------------------------------------|
-| GMDP/PointMass2D-v0                 | D4          | dm_control point_mass easy            |
-| GMDP/Reacher-easy-v0                | O(2)        | dm_control reacher easy               |
-| GMDP/Reacher-hard-v0                | O(2)        | dm_control reacher hard               |
-| GMDP/PointMass3D-{1,2,3,5}ball-v0   | O(3)        | N balls in 3D, target 0.03            |
-| GMDP/PointMass3D-1ball-small-v0     | O(3)        | 1 ball in 3D, target 0.02             |
-| GMDP/PointMass3D-1ball-gravity-v0   | C_inf_v     | 1 ball, gravity 9.81 along -z         |
-| GMDP/PointMass3D-1ball-gravity-mild-v0 | C_inf_v  | 1 ball, gravity 1.0 along -z          |
-| GMDP/Reacher-easy-tilted-v0         | D1          | reacher easy, plane tilted 10 deg     |
-| GMDP/PointMass3D-v0                 | O(3)        | parametric: n_balls, target_size, gravity, max_force |
+| id                                     | exact group | task                                                 |
+|----------------------------------------|-------------|------------------------------------------------------|
+| GMDP/PointMass2D-v0                    | D4          | dm_control point_mass easy                           |
+| GMDP/Reacher-easy-v0                   | O(2)        | dm_control reacher easy                              |
+| GMDP/Reacher-hard-v0                   | O(2)        | dm_control reacher hard                              |
+| GMDP/Reacher-easy-tilted-v0            | D1          | reacher easy, its plane tilted 10 deg                |
+| GMDP/PointMass3D-{1,2,3,5}ball-v0      | O(3)        | N balls in 3D, target 0.03                           |
+| GMDP/PointMass3D-1ball-small-v0        | O(3)        | 1 ball in 3D, target 0.02                            |
+| GMDP/PointMass3D-1ball-gravity-v0      | C_inf_v     | 1 ball, gravity 9.81 along -z, 6 N motors            |
+| GMDP/PointMass3D-1ball-gravity-mild-v0 | C_inf_v     | 1 ball, gravity 1.0 along -z, 6 N motors             |
+| GMDP/PointMass3D-v0                    | O(3)        | parametric: n_balls, target_size, gravity, max_force |
 
 For any agent: ``symmetry.group_matrices(name)`` (a :class:`GroupMatrices`: stacked representation
 matrices and batched transforms, e.g. for replay augmentation) and :func:`policy_equivariance` (how far a

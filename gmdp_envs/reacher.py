@@ -138,7 +138,7 @@ class ReacherEnv(DMControlTaskEnv):
     | Parameter     | Type          | Default  | Description                                                    |
     |---------------|---------------|----------|----------------------------------------------------------------|
     | `task`        | **str**       | `"easy"` | `"easy"` (target radius 0.05 m) or `"hard"` (0.015 m)          |
-    | `tilt`        | **float**     | `0.0`    | tilt of the arm's plane in degrees, in [0, 90]; 0: dm_control's |
+    | `tilt`        | **float**     | `0.0`    | tilt of the arm's plane in degrees, in [0, 90]; 0 is level     |
     | `render_mode` | **str, None** | `None`   | `None` or `"rgb_array"`                                        |
     | `width`       | **int**       | `320`    | rendered frame width (pixels)                                  |
     | `height`      | **int**       | `240`    | rendered frame height (pixels)                                 |

@@ -74,9 +74,10 @@ def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, see
 
     Start states: the env's initial states ``reset(seed=seed + i)``, each after ``i`` random steps (so
     later ones move), for ``i < n_states``, or the given ``states``; actions uniform in the action space
-    (drawn from ``seed``), the same for every element. The reward gap is only as large as the rewards the
-    rollouts see: far from a point mass's target, where the reward is ~0, it is ~0 for every element. Each element's rollout starts at ``rho_obs(g) s`` through
-    ``reset(options={"state": ...})``, which every GMDP env supports. The env is reset (its episode is
+    (drawn from ``seed``), the same for every element. Each element's rollout starts at ``rho_obs(g) s``
+    through ``reset(options={"state": ...})``, which every GMDP env supports. The reward gap is only as
+    large as the rewards the rollouts see: far from a point mass's target, where the reward is ~0, it is ~0
+    for every element. The env is reset (its episode is
     lost). A 0/1 reward (the reacher's) can flip where a step lands on its boundary to float rounding.
 
     Args:
@@ -100,9 +101,10 @@ def symmetry_gap(env: Any, group: str, n_states: int = 8, horizon: int = 10, see
     rng = np.random.default_rng(seed)
     low, high = base.action_space.low, base.action_space.high
     if states is not None:
-        starts = list(np.asarray(states, np.float64).reshape(-1, sym.obs_dim))
-        if not starts:
-            raise ValueError(f"states must hold at least one state of size {sym.obs_dim}")
+        states = np.asarray(states, np.float64)
+        if states.ndim != 2 or states.shape[1] != sym.obs_dim or len(states) == 0:
+            raise ValueError(f"states must have shape (n >= 1, {sym.obs_dim}), got {states.shape}")
+        starts = list(states)
     else:
         starts = []
         for i in range(n_states):

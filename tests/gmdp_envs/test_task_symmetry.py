@@ -87,8 +87,9 @@ def test_bad_input() -> None:
             symmetry_gap(env, "C4v", **kwargs)
     with pytest.raises(ValueError, match="needs an env with a symmetry"):
         symmetry_gap(gym.make("CartPole-v1"), "C2")
-    with pytest.raises(ValueError, match="states must hold at least one state of size 6"):
-        symmetry_gap(env, "C2", states=np.zeros((0, 6)))
+    for bad in (np.zeros((0, 6)), np.zeros((2, 3)), np.zeros(6)):
+        with pytest.raises(ValueError, match=r"states must have shape \(n >= 1, 6\)"):
+            symmetry_gap(env, "C2", states=bad)
 
 
 def test_gap_table_rows_are_the_gaps(capsys: pytest.CaptureFixture[str]) -> None:
