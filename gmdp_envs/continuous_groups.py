@@ -6,7 +6,7 @@ A :class:`ContinuousGroup` has no element list; it draws elements::
     g = G.sample(64, np.random.default_rng(0))     # (64, 3, 3), Haar-distributed on O(3)
 
 Names: ``"O3"``, ``"SO3"`` (dim 3) and ``"O2"``, ``"SO2"`` (dim 2). The finite groups of
-:mod:`gmdp_envs.groups` are subgroups of these (every finite 3D group of O(3), the rotation ones T, O, I
+:mod:`gmdp_envs.point_groups` are subgroups of these (every finite 3D group of O(3), the rotation ones T, O, I
 of SO(3); every D_N and C_N of O(2), the C_N of SO(2)).
 """
 
