@@ -164,7 +164,24 @@ def test_point_mass_2d_is_not_more_than_d4_symmetric() -> None:
 N_HAAR = 64
 
 
-@pytest.mark.parametrize("env_id", [e for e in gmdp_envs.ENV_IDS if not e.startswith("GMDP/PointMass2D")])
+def _full_orthogonal_ids() -> list[str]:
+    """The ids whose exact group is all of O(2) / O(3) (not the box-bounded PointMass2D, nor the tasks whose
+    gravity or tilt leaves a subgroup)."""
+    out = []
+    for e in gmdp_envs.ENV_IDS:
+        sym = gym.make(e).unwrapped.symmetry
+        if sym.is_exact("O3" if sym.dim == 3 else "O2"):
+            out.append(e)
+    return out
+
+
+def test_the_haar_check_covers_the_o2_and_o3_tasks() -> None:
+    ids = _full_orthogonal_ids()
+    assert "GMDP/PointMass3D-5ball-v0" in ids and "GMDP/Reacher-hard-v0" in ids
+    assert "GMDP/PointMass2D-v0" not in ids and "GMDP/PointMass3D-1ball-gravity-v0" not in ids
+
+
+@pytest.mark.parametrize("env_id", _full_orthogonal_ids())
 def test_rollouts_equivariant_under_haar_random_elements(env_id: str) -> None:
     """The continuous exact group (O(2) / O(3)): the same check at 64 Haar-random elements of it."""
     env = gym.make(env_id)
