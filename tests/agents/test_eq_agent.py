@@ -425,7 +425,10 @@ def test_axial_group_agent_trains_on_the_gravity_env():
         warnings.simplefilter("error")  # the exact axial groups do not warn
         assert agents.make("eq-tdmpc", env, preset="smoke", **TINY).config.group == "C8v"
         agent = agents.make("eq-tdmpc", env, preset="smoke", seed=0, group="C8v", seed_steps=20, log_every=10)
-    with pytest.raises(ValueError, match="no axial 3D groups") as err:
+    # C4 goes to escnn, which has no axial 3D groups; without escnn installed that is the one-line error
+    no_escnn = importlib.util.find_spec("escnn") is None
+    with pytest.raises(ImportError if no_escnn else ValueError,
+                       match="needs escnn" if no_escnn else "no axial 3D groups") as err:
         agents.make("eq-tdmpc", env, preset="smoke", group="C4", **TINY)
     assert len(str(err.value).splitlines()) == 1
     assert agent.config.backend == "fourier" and agent.eq_spaces.order == 16
