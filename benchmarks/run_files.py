@@ -241,7 +241,14 @@ def check_eval(df: pd.DataFrame) -> pd.DataFrame:
 def check_eval_of_meta(df: pd.DataFrame, meta: Mapping[str, Any]) -> None:
     """The evaluations of a checked eval.csv fit the checked run.json ``meta``: none past its env steps (an
     evaluation is recorded after run.json counts its step), none above the env's maximum return, and each
-    with the run's number of episodes."""
+    with the run's number of episodes; and all the evaluations its env steps imply but the last (which a
+    resume owes, if a run was killed between its checkpoint and its evaluation)."""
+    every, n = meta.get("eval_every"), int(meta["env_steps"])
+    if isinstance(every, int) and every > 0 and n > 0:
+        have = df["env_step"].nunique() if len(df) else 0
+        if have < n // every - 1:
+            raise Invalid(f"it holds {have} evaluations; its run.json's {n:,} env steps at one every {every:,} "
+                          f"imply at least {n // every - 1}")
     if not len(df):
         return
     if int(df["env_step"].max()) > meta["env_steps"]:

@@ -39,8 +39,8 @@ def gap_rows(env_id: str, groups: Sequence[str], kwargs: dict[str, Any] | None =
         env.close()
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Print the symmetry gaps of envs as one markdown table."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m gmdp_envs.gap_table``."""
     parser = argparse.ArgumentParser(prog="python -m gmdp_envs.gap_table", description=main.__doc__)
     parser.add_argument("env_ids", nargs="+", help="registered GMDP ids")
     parser.add_argument("--groups", required=True, help="comma-separated finite groups, e.g. Oh,C8v")
@@ -52,6 +52,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="JSON list of start states to use instead (every env's observation size)")
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the symmetry gaps of envs as one markdown table."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     import gmdp_envs  # noqa: F401, PLC0415 - registers the ids
 

@@ -128,7 +128,7 @@ def test_continuous_groups_in_a_sweep() -> None:
     runs = spec.build_sweep("eq-tdmpc:O3,eq-tdmpc:SO3", ENV3D, 1, None, "smoke", 800, 400, 1)
     assert [(r.group, r.label) for r in runs] == [("O3", "eq-tdmpc-O3"), ("SO3", "eq-tdmpc-SO3")]
     assert runs[0].agent_overrides() == {"group": "O3"}
-    with pytest.raises(spec.SpecError, match="unknown group 'O2' for GMDP/PointMass3D-1ball-v0.*Ih, O3, SO3"):
+    with pytest.raises(spec.SpecError, match="unknown group 'O2' for GMDP/PointMass3D-1ball-v0.*Ih, .*O3, SO3"):
         spec.build_sweep("eq-tdmpc:O2", ENV3D)
     assert spec.build_sweep("eq-tdmpc:O2", "GMDP/Reacher-easy-v0", 1, None, "smoke", 800, 400, 1)[0].label == \
         "eq-tdmpc-O2"

@@ -169,6 +169,7 @@ def test_report(sweep: Path, tmp_path: Path) -> None:
     assert not (sweep / "report.md").exists()  # the store is only read
     assert f"## {ENV3D}" in text
     summary, per_run = text.split("\nRuns (")
+    summary = summary.split("\nIQM score")[0]  # the summary table, not the IQM and separation tables
     rows = [ln for ln in summary.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))]
     assert len(rows) == 2
     assert len([ln for ln in per_run.splitlines() if ln.startswith(("| eq-tdmpc-O", "| tdmpc"))]) == 4  # 2 seeds each

@@ -37,7 +37,8 @@ KINDS = ("run.json", "eval.csv", "train.csv", "checkpoint.pt")
 
 
 def _specs() -> list[spec.RunSpec]:
-    return spec.build_sweep("tdmpc", ENV3D, 2, None, "smoke", 400, 200, 1, probe_states=1)
+    # log_every: train.csv gets rows (an episode is longer than the run)
+    return spec.build_sweep("tdmpc", ENV3D, 2, None, "smoke", 400, 200, 1, sets=["log_every=25"], probe_states=1)
 
 
 @pytest.fixture(scope="module")
