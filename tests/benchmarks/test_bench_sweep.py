@@ -176,8 +176,9 @@ def test_report(sweep: Path, tmp_path: Path) -> None:
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[1] == "2 (2/0)" and cells[2] == "600"
-        assert "[" in cells[3] and cells[7] != "—" and int(cells[8].replace(",", "")) > 0
-        assert cells[9].endswith("(O)" if row.startswith("| eq-tdmpc-O") else "(I)"), cells[9]
+        # score, CPU time to 80% (— here: nothing learned), wall time, params, equivariance
+        assert "[" in cells[3] and cells[6] == "— / —" and cells[7] != "—" and int(cells[9].replace(",", "")) > 0
+        assert cells[10].endswith("(O)" if row.startswith("| eq-tdmpc-O") else "(I)"), cells[10]
 
 
 @pytest.mark.slow
