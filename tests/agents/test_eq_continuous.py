@@ -14,6 +14,7 @@ import pytest
 import torch
 
 import agents
+from resume_check import assert_resumed_exactly
 import gmdp_envs  # noqa: F401  (registers the envs)
 from agents.equivariant import vector_mlp
 from agents.equivariant.agent import EqTDMPC
@@ -284,13 +285,7 @@ def test_save_load_continue_identical(tmp_path):
     logs_b: list[dict] = []
     loaded.learn(env_b, 40, log=logs_b.append)
     act_b = loaded.act(obs, eval_mode=True, first_step=True)
-    keys = ["total_loss", "consistency_loss", "reward_loss", "value_loss", "pi_loss"]
-    assert len(logs_a) == len(logs_b) > 0
-    for ra, rb in zip(logs_a, logs_b):
-        assert {k: ra.get(k) for k in keys} == {k: rb.get(k) for k in keys}
-    np.testing.assert_array_equal(act_a, act_b)
-    for (ka, va), (kb, vb) in zip(agent.model.state_dict().items(), loaded.model.state_dict().items()):
-        assert ka == kb and torch.equal(va, vb)
+    assert_resumed_exactly(agent, loaded, logs_a, logs_b, act_a, act_b)
 
 
 def test_trains_and_ablations():
