@@ -43,9 +43,10 @@ _SB3_DIR = os.path.dirname(os.path.abspath(stable_baselines3.__file__)) + os.sep
 class AugmentedReplayBuffer(ReplayBuffer):
     """SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer`, each sampled batch transformed by group elements.
 
+    SB3 passes ``buffer_size``, ``observation_space``, ``action_space``, ``device``, ``n_envs``,
+    ``optimize_memory_usage`` and ``handle_timeout_termination``, as to its own ``ReplayBuffer``.
+
     Args:
-        buffer_size, observation_space, action_space, device, n_envs, optimize_memory_usage,
-            handle_timeout_termination: as for SB3's ``ReplayBuffer`` (SB3 passes them).
         symmetry: the env's :class:`gmdp_envs.GeometricSymmetry` (``env.unwrapped.symmetry``).
         group: a finite group name of ``symmetry`` or ``"auto"`` (the default group: D8 or the largest exact
             D_N in 2D, I in 3D); the resolved name is kept in :attr:`group`.

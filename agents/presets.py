@@ -4,7 +4,7 @@ A record holds what an agent's config takes from the preset (overrides of the pu
 config family) and the protocol of a run at that preset: its default length, evaluation cadence and
 episodes. The agents resolve their configs from it (:func:`agents.config.resolve_config`), ``gmdp-bench``
 takes its run defaults from it, ``make demo`` runs preset ``demo`` with those defaults, and the tests check
-the README's numbers against it. Plain data: importing this module imports nothing heavy.
+the docs' numbers against it. Plain data: importing this module imports nothing heavy.
 """
 
 from __future__ import annotations

@@ -97,8 +97,10 @@ class GroupMatrices:
 
         Args:
             elements: ``(B,)`` integer indices into this group's elements.
-            obs, next_obs: ``(..., B, obs_dim)``; actions: ``(..., B, act_dim)``. Leading axes (e.g. the
-                time axis of a replay sequence ``(H, B, obs_dim)``) share the row's element.
+            obs: ``(..., B, obs_dim)``. Leading axes (e.g. the time axis of a replay sequence
+                ``(H, B, obs_dim)``) share the row's element, here and in the other two.
+            actions: ``(..., B, act_dim)``.
+            next_obs: ``(..., B, obs_dim)``.
 
         Returns:
             ``(obs, actions, next_obs)`` transformed, each with its input's shape and floating dtype

@@ -24,7 +24,7 @@ scalar, pseudoscalar, vector or pseudovector; under SO(d) pseudo kinds are their
 pseudovector ``a`` enters as the vector ``J a``; under O(3) pseudo kinds are refused (no GMDP task has
 them, and O(3)'s parity would need its own channels).
 
-Why hand-written rather than e3nn: see the README (agents section); e3nn has no O(2).
+Why hand-written rather than e3nn: see the performance page (benchmarks/speed/README.md); e3nn has no O(2).
 """
 
 from __future__ import annotations

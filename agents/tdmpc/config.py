@@ -23,7 +23,7 @@ class TDMPCConfig(RunConfig):
     on first use, once per process: one value graph per planning horizon the schedule reaches
     (``horizon_schedule_init`` .. ``horizon``) and one per update function (targets, TOLD losses, policy
     loss). At preset ``cpu`` that costs minutes of CPU time and makes each agent step cheaper afterwards
-    (the README's compiled agent-step table has both), so turn it on for long runs (a 100k-step run) and
+    (the compiled agent-step table of benchmarks/speed/README.md has both), so turn it on for long runs (a 100k-step run) and
     leave it off for short ones, tests and debugging. With the escnn backend eq-tdmpc stays eager (escnn's
     modules do not trace without graph breaks) and logs that.
     """

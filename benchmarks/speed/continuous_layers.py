@@ -180,8 +180,8 @@ def pilot(preset: str, steps: int, seeds: list[int], eval_episodes: int) -> list
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser (exposed for the docs' command checks)."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="cpu")
     p.add_argument("--steps", type=int, default=5, help="timed rounds")
@@ -189,7 +189,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pilot", type=int, default=0, help="env steps of the learning pilot (0: timing only)")
     p.add_argument("--seeds", default="100,101", help="pilot seeds (not the evaluation seeds 0-4)")
     p.add_argument("--eval-episodes", type=int, default=2)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    args = build_parser().parse_args(argv)
     from agents import runtime
 
     runtime.configure(threads=1)

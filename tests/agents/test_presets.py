@@ -1,5 +1,5 @@
 """The preset records (agents/presets.py): one per name, the only definition, read by the agents, gmdp-bench,
-the Makefile's demo and the README."""
+the Makefile's demo and the docs."""
 
 from __future__ import annotations
 
@@ -84,9 +84,9 @@ def test_a_second_preset_table_is_found() -> None:
     assert preset_tables('STEPS = {"paper": 500_000, "demo": 12_000}\nx = {"cpu": 1}') == [1]
 
 
-def test_the_readme_states_the_demo_record() -> None:
+def test_the_docs_state_the_demo_record() -> None:
     demo = presets.get("demo")
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "getting-started.md").read_text() + (ROOT / "results" / "README.md").read_text()
     assert re.search(rf"\b{demo.steps // 1000}k environment steps at preset `demo`", text)
     assert re.search(rf"evaluated on {demo.eval_episodes} episodes every {demo.eval_every() // 1000}k steps", text)
     assert f"2 x 2 runs, {demo.steps // 1000}k steps" in text

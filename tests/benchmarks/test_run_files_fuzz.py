@@ -7,7 +7,7 @@ The damage is what a bad copy, a cut write or a hand edit of the wrong kind does
 values of other types, missing keys or columns, out-of-range and non-finite numbers, duplicated rows, and
 for the checkpoint wrong tensors (shapes, dtypes, NaN, overlapping views) and bad RNG states. A number
 replaced by another number inside its valid range is not detectable by any check, and is not generated
-(the README's trust section says so). ``CASES`` examples per file kind, derandomized (CI sees the same ones).
+(docs/checkpoints.md says so). ``CASES`` examples per file kind, derandomized (CI sees the same ones).
 """
 
 from __future__ import annotations

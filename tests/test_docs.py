@@ -1,19 +1,21 @@
-"""Every code block of the README does what it says.
+"""Every code block of the README and of the docs site's pages does what it says.
 
-Python blocks run as written, in order, in one namespace (a later block uses the names of an earlier one,
-as a reader does), in a temporary working directory. Bash blocks name commands that train for minutes to
+Python blocks run as written, in order, in one namespace per document (a later block uses the names of an
+earlier one, as a reader does), in a temporary working directory that sees the repository's ``results/``. Bash blocks name commands that train for minutes to
 hours (``make demo``, 100k-step sweeps), so each of their commands is checked by the program that would
 run it, without running it: ``make -n`` for make targets, the CLI's own argument parser and sweep
 validation for ``gmdp-bench`` (the same checks that run before anything is trained), the parsers of the
 ``python -m`` / ``python examples/...`` entry points, and pip's package and extras names. Cheap commands
 (``gmdp-bench list``) also run. A command of any other kind fails the test, so no block goes unchecked.
-``text`` blocks show output (a log excerpt) and ``bibtex`` the citation: neither is run.
+``text`` blocks show output (a log excerpt) and ``bibtex`` the citation: neither is run. The site's generated
+tables (``docs/hooks.py``) are checked against the code they come from, with controls.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.util
+import logging
 import re
 import shlex
 import subprocess
@@ -25,11 +27,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
+# Every document with code blocks a reader runs: the README, the site's pages, the results and performance pages.
+CODE_DOCS = [README, *sorted((ROOT / "docs").rglob("*.md")), ROOT / "results" / "README.md",
+             ROOT / "benchmarks" / "speed" / "README.md"]
+README_MAX_LINES = 200
 
 
-def blocks(lang: str) -> list[str]:
-    """The README's code blocks in language ``lang``, in order."""
-    return [body for kind, body in FENCE.findall(README.read_text()) if kind == lang]
+def _rel(p: Path) -> str:
+    return str(p.relative_to(ROOT))
+
+
+def blocks(lang: str, doc: Path = README) -> list[str]:
+    """The code blocks of ``doc`` in language ``lang``, in order."""
+    return [body for kind, body in FENCE.findall(doc.read_text()) if kind == lang]
 
 
 def commands(block: str) -> list[list[str]]:
@@ -45,21 +55,41 @@ def commands(block: str) -> list[list[str]]:
     return [c for c in out if c]
 
 
-def test_every_block_is_of_a_checked_language() -> None:
-    kinds = [kind for kind, _ in FENCE.findall(README.read_text())]
-    assert kinds and set(kinds) <= {"python", "bash", "text", "bibtex"}, kinds
+def test_the_readme_is_one_page() -> None:
+    n = len(README.read_text().splitlines())
+    assert n <= README_MAX_LINES, f"README.md has {n} lines, at most {README_MAX_LINES}"
     assert blocks("python") and blocks("bash")
 
 
-def test_python_blocks_run_as_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)  # the Agents block saves ckpt.pt in the working directory
-    namespace: dict = {"__name__": "__readme__"}
-    for i, code in enumerate(blocks("python")):
-        exec(compile(code, f"README.md python block {i + 1}", "exec"), namespace)  # noqa: S102
-    # The Agents block trains what its comments say: past the seed phase, with updates, then resumes.
+@pytest.mark.parametrize("doc", CODE_DOCS, ids=_rel)
+def test_every_block_is_of_a_checked_language(doc: Path) -> None:
+    kinds = [kind for kind, _ in FENCE.findall(doc.read_text())]
+    assert set(kinds) <= {"python", "bash", "text", "bibtex"}, kinds
+
+
+def _run_python_blocks(doc: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict:
+    monkeypatch.chdir(tmp_path)  # the README's agent block saves ckpt.pt in the working directory
+    (tmp_path / "results").symlink_to(ROOT / "results")  # what gmdp-bench's example loads
+    root = logging.getLogger()
+    monkeypatch.setattr(root, "handlers", list(root.handlers))  # a block may call logging.basicConfig
+    monkeypatch.setattr(root, "level", root.level)
+    namespace: dict = {"__name__": "__docs__"}
+    for i, code in enumerate(blocks("python", doc)):
+        exec(compile(code, f"{_rel(doc)} python block {i + 1}", "exec"), namespace)  # noqa: S102
+    return namespace
+
+
+def test_readme_python_blocks_run_as_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    namespace = _run_python_blocks(README, tmp_path, monkeypatch)
+    # The agent block trains what its comments say: past the seed phase, with updates, then resumes.
     agent = namespace["agent"]
     assert agent.env_steps == 1_000 and agent.agent_steps > agent.config.seed_steps and agent.n_updates > 0
     assert len(namespace["returns"]) == 1 and (tmp_path / "ckpt.pt").is_file()
+
+
+@pytest.mark.parametrize("doc", [d for d in CODE_DOCS if d != README and blocks("python", d)], ids=_rel)
+def test_docs_python_blocks_run_as_written(doc: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _run_python_blocks(doc, tmp_path, monkeypatch)
 
 
 def _make_targets() -> set[str]:
@@ -153,9 +183,12 @@ def check_command(words: list[str]) -> None:
         raise AssertionError(f"README command {' '.join(words)!r}: no check for {prog!r}")
 
 
-@pytest.mark.parametrize("index", range(len(blocks("bash"))))
-def test_bash_block_commands_are_accepted(index: int) -> None:
-    cmds = commands(blocks("bash")[index])
+BASH_BLOCKS = [(doc, i) for doc in CODE_DOCS for i in range(len(blocks("bash", doc)))]
+
+
+@pytest.mark.parametrize(("doc", "index"), BASH_BLOCKS, ids=[f"{_rel(d)}-{i}" for d, i in BASH_BLOCKS])
+def test_bash_block_commands_are_accepted(doc: Path, index: int) -> None:
+    cmds = commands(blocks("bash", doc)[index])
     assert cmds
     for words in cmds:
         check_command(words)
@@ -172,7 +205,8 @@ def test_the_checks_can_fail() -> None:
 
 LINK = re.compile(r"\]\(([^)\s]+)\)")  # the target of a markdown link or image
 # Every store's README is checked, so a new store needs no edit here.
-DOCS = [README, ROOT / "ARCHITECTURE.md", ROOT / "results" / "README.md", *sorted(ROOT.glob("results/*/README.md"))]
+DOCS = [README, ROOT / "ARCHITECTURE.md", ROOT / "results" / "README.md", *sorted(ROOT.glob("results/*/README.md")),
+        ROOT / "benchmarks" / "speed" / "README.md"]
 
 
 def broken_links(doc: Path, text: str) -> list[str]:
