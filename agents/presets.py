@@ -64,7 +64,7 @@ _RECORDS = (
             "sac": _SAC_CPU},
            steps=100_000, evals=10, eval_episodes=5),
     # `make demo`: learns GMDP/Reacher-easy-v0 within its steps, in minutes on 2 cores. Small networks (64
-    # wide: at 32, tdmpc had not learned one of the two demo seeds by 18k env steps); 1,500 agent steps (6k
+    # wide: 32-wide tdmpc does not learn one of the two demo seeds within 18k env steps); 1,500 agent steps (6k
     # env steps at action repeat 4) of random actions (they reach the target for each of the 8 seeds checked;
     # on the point masses most seeds never do), then 1,500 updates on them at once; the horizon and noise
     # schedules run over the first 2,500 agent steps (10k env steps).

@@ -9,7 +9,7 @@ Expanded matrices are cached in eval mode (and under ``torch.no_grad()``), but u
 only rebuilt by ``.eval()``) this cache is never part of the ``state_dict`` and is rebuilt automatically
 whenever a parameter was modified in place (an EMA update, ``load_state_dict``), detected through the
 tensors' version counters. Calling ``.train(); .eval()`` after an update (the project's convention for
-escnn modules) therefore remains correct but is no longer required for correctness.
+escnn modules) is therefore correct but not required.
 """
 
 from __future__ import annotations
