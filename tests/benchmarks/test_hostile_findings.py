@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import glob
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -110,6 +111,27 @@ def test_2_a_checkpoint_of_another_algorithm_is_refused_and_nothing_is_recorded(
     assert {k: v for k, v in _snapshot(d0).items() if k != "run.json"} == {k: v for k, v in before.items()
                                                                           if k != "run.json"}
     assert json.loads((d0 / "run.json").read_text())["status"] != "done"
+
+
+# ---------------------------------------------------------------------------------- finding 3
+def test_3_a_worker_dead_before_it_recorded_its_attempt_is_not_reported_done(
+        store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    # Workers are spawned interpreters: a sitecustomize on their PYTHONPATH kills each one at startup.
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text("import os\nos._exit(1)\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(hook), os.environ.get("PYTHONPATH")])))
+    rc = _run(store, 800)  # both runs are done at 600 and asked for 800
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert rc != 0
+    assert main(["status", str(store)]) == 0
+    out = capsys.readouterr().out
+    for seed in (0, 1):
+        d = _dir(store, seed)
+        assert json.loads((d / "run.json").read_text())["status"] != "done"
+        (line,) = [x for x in out.splitlines() if x.startswith(d.name)]
+        assert line.split()[1] == "failed", line  # "<run id>  <status>  <steps>/<target> ..."
 
 
 # ---------------------------------------------------------------------------------- finding 4
