@@ -125,20 +125,24 @@ def test_readme_links_into_docs_become_site_links() -> None:
     assert hooks.relink("[c](../../docs/agents.md)", "benchmarks/speed/README.md") == "[c](../../agents.md)"
 
 
-# A measurement log: a date, a timing column, or a speed-up ratio such as "1.82x".
-MEASUREMENT = re.compile(r"\b20\d\d-\d\d-\d\d\b|\| (?:plan|step|update) ms \||\b\d+\.\d+x\b")
+# A measurement log: a date or a timing column. A speed-up ratio such as "1.82x" too, except in the README,
+# whose headline says where the results and the cost target stand, with a link to the page that measured them.
+MEASUREMENT_LOG = re.compile(r"\b20\d\d-\d\d-\d\d\b|\| (?:plan|step|update) ms \|")
+RATIO = re.compile(r"\b\d+\.\d+x\b")
 
 
 @pytest.mark.parametrize("page", [ROOT / "README.md", ROOT / "ARCHITECTURE.md", *PAGES],
                          ids=lambda p: str(p.relative_to(ROOT)))
 def test_only_results_and_performance_carry_measurements(page: Path) -> None:
     assert page not in MEASUREMENT_PAGES
-    found = MEASUREMENT.findall(page.read_text())
+    text = page.read_text()
+    found = MEASUREMENT_LOG.findall(text) + (RATIO.findall(text) if page.name != "README.md" else [])
     assert not found, f"{page.relative_to(ROOT)}: measurements belong on the results or performance page: {found}"
 
 
 def test_a_measurement_is_found() -> None:
-    assert MEASUREMENT.findall("an O3 step is 1.82x tdmpc's (2026-12-22)") == ["1.82x", "2026-12-22"]
+    text = "an O3 step is 1.82x tdmpc's (2026-12-22)\n| env | plan ms | step ms |"
+    assert MEASUREMENT_LOG.findall(text) == ["2026-12-22", "| plan ms |"] and RATIO.findall(text) == ["1.82x"]
 
 
 def test_architecture_is_reachable() -> None:
