@@ -54,7 +54,8 @@ test-fast: setup
 NP2_VENV  ?= .venv-numpy2
 NP2_PY    := $(NP2_VENV)/bin/python
 NP2_TESTS := $(addprefix tests/agents/,test_irreps.py test_fourier.py test_eq_networks.py test_eq_agent.py test_eq_continuous.py \
-	test_interface.py test_sac.py) tests/benchmarks/test_bench_sweep.py::test_eq_tdmpc_default_backend_needs_no_escnn
+	test_interface.py test_sac.py) $(addprefix tests/benchmarks/test_bench_sweep.py::,test_eq_tdmpc_default_backend_needs_no_escnn \
+	test_continuous_group_sweep_needs_no_escnn)
 
 $(NP2_VENV)/.installed: pyproject.toml
 	@test -x $(NP2_PY) || $(PY) -m venv $(NP2_VENV)

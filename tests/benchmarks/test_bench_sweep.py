@@ -194,6 +194,22 @@ def test_eq_tdmpc_default_backend_needs_no_escnn(tmp_path: Path) -> None:
     assert len(benchmarks.load(out)) == 2  # two evaluations
 
 
+@pytest.mark.parametrize("algo, env_id, group", [("eq-tdmpc:O3", "GMDP/PointMass3D-2ball-v0", "O3"),
+                                                 ("eq-tdmpc:O2", "GMDP/Reacher-easy-v0", "O2")])
+def test_continuous_group_sweep_needs_no_escnn(tmp_path: Path, algo: str, env_id: str, group: str) -> None:
+    """``gmdp-bench run --algos eq-tdmpc:O3`` (2ball) and ``eq-tdmpc:O2`` (Reacher-easy) at preset smoke run the
+    vector backend to the end with an equivariance probe at float32 round-off (CI runs it in the numpy-2
+    venv too, where escnn is not installed)."""
+    out = tmp_path / "continuous"
+    r = bench("run", "--algos", algo, "--envs", env_id, "--seeds", "1", "--out", str(out), *TINY)
+    assert r.returncode == 0 and "1 done" in r.stdout, r.stdout + r.stderr[-3000:]
+    run_dir = Path(benchmarks.load_runs(out)["path"][0])
+    config = json.loads((run_dir / "run.json").read_text())["config"]
+    assert config["backend"] == "vector" and config["group"] == group
+    probes = _eval_probes(run_dir)
+    assert len(probes) == 2 and all(mx < 1e-4 for _, _, mx in probes), probes
+
+
 def _eval_returns(run_dir: Path) -> list[tuple[int, float]]:
     ev = pd.read_csv(run_dir / "eval.csv")
     return list(zip(ev["env_step"].tolist(), ev["return"].tolist()))
