@@ -144,6 +144,7 @@ _CALIBRATION = _optional(_mapping({"workload": _str, "version": _int(0), "second
                                   required=("workload", "version", "seconds")))
 _ATTEMPT = _mapping({"attempt": _int(1), "started_at": _time, "ended_at": _time, "resumed_from": _optional(_int(0)),
                      "host": _of(str, dict), "git": _dict, "versions": _dict, "calibration": _CALIBRATION,
+                     "checkpoint_calibrations": _items(_num(0.0, above=True)),
                      "wall_s": _num(), "lost_s": _num(), "outcome": _str, "checkpoint": _str})
 #: run.json's keys: those every reader needs (required), then the others, as the runner writes them.
 META_REQUIRED = ("algo", "env", "seed", "preset", "status", "env_steps", "steps")

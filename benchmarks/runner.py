@@ -26,7 +26,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from agents.interface import Agent
-from benchmarks import run_files
+from benchmarks import calibration, run_files
 from benchmarks.probe import VisitedStates, pick_states, probe
 from benchmarks.provenance import attempt_provenance
 from benchmarks.spec import RunSpec
@@ -386,6 +386,11 @@ def _train_chunk(agent: Agent, env: Any, spec: RunSpec, files: RunFiles, attempt
     t0 = time.perf_counter()
     _save_checkpoint(agent, files)
     timings["save_s"] += time.perf_counter() - t0
+    # The machine's speed again, after every chunk: load that comes or goes during a run is then in the
+    # run's mean calibration (store.calibration_seconds), not only what the attempt's start saw.
+    t0 = time.perf_counter()
+    attempt.record.setdefault("checkpoint_calibrations", []).append(calibration.measure()["seconds"])
+    timings["calibrate_s"] = timings.get("calibrate_s", 0.0) + time.perf_counter() - t0
     step = int(agent.env_steps)
     meta["env_steps"] = step
     meta["runtime"] = runtime.settings()  # what this chunk trained with (threads, denormals, malloc)

@@ -501,13 +501,16 @@ def elapsed_at_evals(ev: pd.DataFrame, meta: Mapping[str, Any]) -> pd.Series:
 
 
 def calibration_seconds(meta: Mapping[str, Any]) -> float | None:
-    """Mean calibration time (:mod:`benchmarks.calibration`) over the run's attempts that measured one with
-    the current workload version; None for a run recorded without one."""
+    """Mean calibration time (:mod:`benchmarks.calibration`) of the run: over every measurement of its
+    attempts that measured with the current workload version, the one at each attempt's start and those
+    after each of its checkpoints (one per chunk of ``eval_every`` env steps, so each stands for the same
+    work); None for a run recorded without one."""
     from benchmarks import calibration
 
-    times = [float(c["seconds"]) for a in meta.get("history") or []
+    times = [float(t) for a in meta.get("history") or []
              if isinstance(c := a.get("calibration"), dict) and c.get("workload") == calibration.WORKLOAD
-             and c.get("version") == calibration.VERSION]
+             and c.get("version") == calibration.VERSION
+             for t in [c["seconds"], *(a.get("checkpoint_calibrations") or [])]]
     return float(np.mean(times)) if times else None
 
 

@@ -73,3 +73,15 @@ def test_a_changed_number_is_caught(report_tables: list[list[str]]) -> None:
     row = next(r for t in report_tables for r in t[2:] if re.search(r"\d\.\d{3}", r))
     changed = re.sub(r"(\d\.\d\d)(\d)", lambda m: m.group(1) + str((int(m.group(2)) + 1) % 10), row, count=1)
     assert changed != row and all(changed not in t for t in report_tables)
+
+
+def test_the_normalization_table_is_the_calibration_checks(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """results/README.md's table of raw against normalized spreads is ``python -m benchmarks.calibration
+    results/reference`` on the finished runs, row for row (control: the header must be found)."""
+    from benchmarks import calibration
+
+    calibration.main([str(_finished_copy(RESULTS / "reference", tmp_path / "reference"))])
+    expected = tables(capsys.readouterr().out)[0]
+    found = [t for t in tables((RESULTS / "README.md").read_text()) if t[0] == expected[0]]
+    assert len(found) == 1, "results/README.md has no table of python -m benchmarks.calibration results/reference"
+    assert found[0] == expected

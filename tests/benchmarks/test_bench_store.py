@@ -323,6 +323,10 @@ def test_calibration_seconds_is_the_mean_over_attempts_of_the_current_workload()
 
     cal = {"workload": calibration.WORKLOAD, "version": calibration.VERSION}
     meta = {"history": [{"calibration": {**cal, "seconds": 0.1}}, {"calibration": {**cal, "seconds": 0.3}},
-                        {"calibration": {**cal, "version": calibration.VERSION + 1, "seconds": 9.0}}, {}]}
+                        {"calibration": {**cal, "version": calibration.VERSION + 1, "seconds": 9.0},
+                         "checkpoint_calibrations": [9.0]}, {}]}
     assert store.calibration_seconds(meta) == pytest.approx(0.2)
     assert store.calibration_seconds({"history": [{}]}) is None
+    # the measurements after each checkpoint count as the attempt's start does (a load that came mid-run)
+    meta["history"][1]["checkpoint_calibrations"] = [0.5, 0.7]
+    assert store.calibration_seconds(meta) == pytest.approx((0.1 + 0.3 + 0.5 + 0.7) / 4)

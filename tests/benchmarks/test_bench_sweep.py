@@ -101,6 +101,10 @@ def test_sweep_store_contents(sweep: Path) -> None:
     assert attempt["outcome"] == "done" and attempt["git"] == meta["git"] and attempt["versions"] == meta["versions"]
     assert attempt["host"]["cpu_model"] == meta["host"]["cpu_model"]
     assert attempt["calibration"]["seconds"] > 0 and attempt["calibration"]["threads"] == 1
+    # ... and again after each of its two checkpoints (600 steps in chunks of 300), which the run's mean has
+    cals = attempt["checkpoint_calibrations"]
+    assert len(cals) == 2 and min(cals) > 0 and meta["timings"]["calibrate_s"] > 0
+    assert runs["calibration_s"][0] == pytest.approx((attempt["calibration"]["seconds"] + sum(cals)) / 3)
     assert meta["timings"]["lost_s"] == 0.0 and 0 < attempt["wall_s"] == pytest.approx(meta["timings"]["total_s"])
     elapsed = RunFiles(Path(runs["path"][0])).read_eval().groupby("env_step")["elapsed_s"].first()
     assert elapsed.is_monotonic_increasing and 0 < elapsed.iloc[-1] <= meta["timings"]["total_s"]

@@ -38,8 +38,8 @@ def _run_folder(root: Path, rs: spec.RunSpec, env_steps: int = 400, status: str 
     meta.update(status=status, env_steps=env_steps, attempts=1, max_return=1000.0, last_eval=3.5,
                 history=[{"attempt": 1, "started_at": meta["created_at"], "resumed_from": None, "host": "h",
                           "calibration": {"workload": "told-mlp", "version": 1, "seconds": 0.1, "rounds": 5,
-                                          "threads": 1}, "wall_s": 9.0, "lost_s": 0.0, "outcome": "done",
-                          "ended_at": meta["created_at"]}])
+                                          "threads": 1}, "checkpoint_calibrations": [0.1, 0.12],
+                          "wall_s": 9.0, "lost_s": 0.0, "outcome": "done", "ended_at": meta["created_at"]}])
     files.write_meta(meta)
     probe = {"equivariance_mean": 0.5, "equivariance_max": 1.5, "equivariance_group": "I"}
     for step in range(200, env_steps + 1, 200):
@@ -60,6 +60,8 @@ BAD_META = {  # the issue's three, and more of each kind: (change to a valid run
     "nan timing": (lambda m: {**m, "timings": {**m["timings"], "total_s": float("nan")}}, "'total_s' is nan"),
     "bad calibration": (lambda m: {**m, "history": [{**m["history"][0], "calibration": {
         **m["history"][0]["calibration"], "seconds": -1.0}}]}, "'history'[0].'calibration'.'seconds' is -1.0"),
+    "bad checkpoint calibration": (lambda m: {**m, "history": [{**m["history"][0], "checkpoint_calibrations": [
+        0.1, 0.0]}]}, "'history'[0].'checkpoint_calibrations'[1] is 0.0"),
     "another folder's": (lambda m: {**m, "run_id": "someone-else"}, "is not its folder's name"),
 }
 
