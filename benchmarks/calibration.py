@@ -16,6 +16,7 @@ moment does not count. It uses its own generator: the run's RNG streams are unto
 
 from __future__ import annotations
 
+import argparse
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -84,19 +85,23 @@ def spread(runs: pd.DataFrame) -> pd.DataFrame:
                                        "raw_ratio", "normalized_ratio"])
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m benchmarks.calibration STORE [STORE ...]``: print :func:`spread` of the stores' runs together
-    (the same run rerun into another store on another machine counts as one more seed) as a markdown table."""
-    import argparse
-
-    import pandas as pd
-
-    from benchmarks.store import StoreMismatch, existing_store, load_runs
-
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``python -m benchmarks.calibration``."""
     ap = argparse.ArgumentParser(prog="python -m benchmarks.calibration",
                                  description="How far the calibration normalizes the times of the runs of a "
                                              "results store that did the same work (max / min over seeds).")
     ap.add_argument("stores", nargs="+", metavar="STORE", help="a gmdp-bench results folder")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m benchmarks.calibration STORE [STORE ...]``: print :func:`spread` of the stores' runs together
+    (the same run rerun into another store on another machine counts as one more seed) as a markdown table."""
+    import pandas as pd
+
+    from benchmarks.store import StoreMismatch, existing_store, load_runs
+
+    ap = build_parser()
     args = ap.parse_args(argv)
     try:
         frames = [load_runs(existing_store(s)) for s in args.stores]
