@@ -68,6 +68,25 @@ def test_every_result_table_row_is_a_row_of_the_report(doc: Path, report_tables:
         assert not missing, f"{doc.name}: rows that no store's `gmdp-bench report` prints: {missing}"
 
 
+CURVE_HEADER = re.compile(r"^\| env steps( \| [^|]+ \(\d+ seeds?\))+ \|$")  # the report's IQM-per-evaluation tables
+
+
+@pytest.mark.parametrize("doc", list(DOCS), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_curve_table_has_a_header_of_the_report(doc: Path, report_tables: list[list[str]]) -> None:
+    """A table of IQMs per evaluation whose algorithms or seed counts the report no longer prints would
+    escape the row check above (it checks the tables of the report's headers): it fails here."""
+    headers = {t[0] for t in report_tables}
+    stale = [t[0] for t in tables(doc.read_text()) if CURVE_HEADER.match(t[0]) and t[0] not in headers]
+    assert not stale, f"{doc.name}: IQM tables with columns no store's `gmdp-bench report` prints: {stale}"
+
+
+def test_a_stale_curve_header_is_caught(report_tables: list[list[str]]) -> None:
+    """Control: a report curve header with one seed count changed matches the pattern and no report header."""
+    header = next(t[0] for t in report_tables if CURVE_HEADER.match(t[0]))
+    stale = re.sub(r"\((\d+) seeds?\)", lambda m: f"({int(m.group(1)) + 1} seeds)", header, count=1)
+    assert CURVE_HEADER.match(stale) and stale not in {t[0] for t in report_tables}
+
+
 def test_a_changed_number_is_caught(report_tables: list[list[str]]) -> None:
     """Control: a row with one digit changed is not a report row."""
     row = next(r for t in report_tables for r in t[2:] if re.search(r"\d\.\d{3}", r))
