@@ -207,7 +207,8 @@ def render(root: str | os.PathLike[str], reps: int = DEFAULT_REPS, seed: int = 0
              "evaluation (one core; lost work left out), mean over the seeds whose time is known, raw and "
              "normalized: each run's time divided by its machine's calibration time "
              "(`benchmarks.calibration`: the mean of its measurements at every attempt's start and after "
-             "every checkpoint; — for runs recorded without one), in thousands of calibration workloads. Wall time and steps/s are per run (mean over the finished runs). "
+             "every checkpoint; — for runs recorded without one), in thousands of calibration workloads. "
+             "Wall time and steps/s are per run (mean over the finished runs). "
              "Equivariance: |pi(rho_S(g) s) - rho_A(g) pi(s)| at the final evaluation, over every element of the "
              "group named and a few visited states: mean over seeds of its mean / max over seeds of its max.",
              ""]
