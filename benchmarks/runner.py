@@ -209,7 +209,7 @@ class _Attempt:
     def __init__(self, meta: dict[str, Any], files: RunFiles) -> None:
         self.meta, self.files = meta, files
         self.timings = meta.setdefault("timings", {})
-        for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "total_s", "lost_s"):
+        for k in ("learn_s", "eval_s", "probe_s", "save_s", "setup_s", "calibrate_s", "total_s", "lost_s"):
             self.timings.setdefault(k, 0.0)
         self.record = meta["history"][-1]
         self._t0 = time.perf_counter()
@@ -390,7 +390,7 @@ def _train_chunk(agent: Agent, env: Any, spec: RunSpec, files: RunFiles, attempt
     # run's mean calibration (store.calibration_seconds), not only what the attempt's start saw.
     t0 = time.perf_counter()
     attempt.record.setdefault("checkpoint_calibrations", []).append(calibration.measure()["seconds"])
-    timings["calibrate_s"] = timings.get("calibrate_s", 0.0) + time.perf_counter() - t0
+    timings["calibrate_s"] += time.perf_counter() - t0
     step = int(agent.env_steps)
     meta["env_steps"] = step
     meta["runtime"] = runtime.settings()  # what this chunk trained with (threads, denormals, malloc)

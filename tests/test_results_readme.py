@@ -94,14 +94,14 @@ def test_a_changed_number_is_caught(report_tables: list[list[str]]) -> None:
     assert changed != row and all(changed not in t for t in report_tables)
 
 
-def test_the_normalization_table_is_the_calibration_checks(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    """results/README.md's table of raw against normalized spreads is ``python -m
-    benchmarks.calibration_spread results/reference results/calibration-rerun`` on the finished runs, row for row (control: the header must
-    be found)."""
+def test_the_normalization_table_is_calibration_spreads(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """results/README.md's table of raw against normalized spreads is ``python -m benchmarks.calibration_spread
+    results/reference results/calibration-rerun`` on the finished runs, row for row (control: the header
+    must be found)."""
     from benchmarks import calibration_spread
 
     calibration_spread.main([str(_finished_copy(RESULTS / name, tmp_path / name))
-                      for name in ("reference", "calibration-rerun")])
+                             for name in ("reference", "calibration-rerun")])
     expected = tables(capsys.readouterr().out)[0]
     found = [t for t in tables((RESULTS / "README.md").read_text()) if t[0] == expected[0]]
     assert len(found) == 1, "results/README.md has no table of python -m benchmarks.calibration_spread"

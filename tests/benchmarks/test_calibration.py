@@ -16,4 +16,3 @@ def test_measure_times_the_fixed_workload_and_touches_no_global_state() -> None:
     assert torch.equal(torch.random.get_rng_state(), rng) and torch.get_num_threads() == threads
     torch.rand(1)
     assert not torch.equal(torch.random.get_rng_state(), rng)
-
