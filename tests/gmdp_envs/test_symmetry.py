@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from gmdp_envs import reacher
 from gmdp_envs.point_groups import finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
 
@@ -17,18 +18,7 @@ AXIAL = [f"C{n}{v}" for v in ("", "v") for n in range(1, 9)]
 
 def reacher_like(exact: str = "O(2)") -> GeometricSymmetry:
     """The reacher's layout: (cos, sin) shoulder, cos/sin wrist, to_target, two joint velocities; two torques."""
-    obs = make_fields(
-        [
-            ("shoulder", "vector"),
-            ("wrist_cos", "scalar"),
-            ("wrist_sin", "pseudoscalar"),
-            ("to_target", "vector"),
-            ("shoulder_vel", "pseudoscalar"),
-            ("wrist_vel", "pseudoscalar"),
-        ],
-        2,
-    )
-    return GeometricSymmetry(2, exact, obs, make_fields([("shoulder_tau", "pseudoscalar"), ("wrist_tau", "pseudoscalar")], 2))
+    return GeometricSymmetry(2, exact, make_fields(reacher.OBS_SPEC, 2), make_fields(reacher.ACT_SPEC, 2))
 
 
 def point_mass_2d(exact: str = "D4") -> GeometricSymmetry:
