@@ -45,6 +45,9 @@ _REGISTRY: dict[str, str] = {
 _VARIANTS: dict[str, str] = {"tdmpc-aug": "tdmpc", "sac-aug": "sac"}
 # The config field a group goes to (``NAME:GROUP`` on the command line).
 _GROUP_FIELDS: dict[str, str] = {"eq-tdmpc": "group", "tdmpc-aug": "augment", "sac-aug": "augment"}
+# Those that also take a continuous group (O3, SO3, O2, SO2): replay augmentation stacks every element of
+# a finite group, so only eq-tdmpc (its vector backend) does.
+_CONTINUOUS_GROUP_ALGOS: frozenset[str] = frozenset({"eq-tdmpc"})
 
 
 # What restoring a checkpoint's entries raises when they do not fit the agent, the env or each other (torch's
@@ -68,6 +71,12 @@ def group_field(name: str) -> str | None:
     """The config field that takes the group of algo ``name`` (``eq-tdmpc``: group; ``*-aug``: augment), or None."""
     _check_algo(name)
     return _GROUP_FIELDS.get(name)
+
+
+def takes_continuous_group(name: str) -> bool:
+    """Whether algo ``name`` takes a continuous group (``eq-tdmpc``) besides the finite ones."""
+    _check_algo(name)
+    return name in _CONTINUOUS_GROUP_ALGOS
 
 
 def algo_name(cls: type) -> str:
@@ -172,4 +181,5 @@ def load(path: str | Path, env: gym.Env | None = None, device: str | None = None
             env.close()
 
 
-__all__ = ["Agent", "ALGOS", "PRESETS", "DEFAULT_PRESET", "make", "make_config", "load", "config_fields", "agent_class", "algo_name", "group_field"]
+__all__ = ["Agent", "ALGOS", "PRESETS", "DEFAULT_PRESET", "make", "make_config", "load", "config_fields",
+           "agent_class", "algo_name", "group_field", "takes_continuous_group"]

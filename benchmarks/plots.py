@@ -19,7 +19,7 @@ from agents.caller import stacklevel_outside
 from benchmarks.scores import RAW
 from benchmarks.stats import (DEFAULT_REPS, aggregate_estimates, curve_estimates, elapsed_at_steps, final_scores,
                               improvement_estimates, profile_estimates)
-from benchmarks.store import slug
+from benchmarks.run_naming import slug
 
 METRIC_NAMES = ("IQM", "Mean", "Median", "Optimality Gap")
 SCORE_LIMITS = (-0.02, 1.02)  # scores are return / 1000, in [0, 1]; a small margin keeps the ends visible

@@ -8,10 +8,14 @@ tell a wrong number inside its range from a right one.
 
 * ``run.json`` (:func:`check_meta`): a JSON object with the run's identity (algo, env, seed, preset,
   status, steps, env steps), each known key of its type and range (unknown keys are kept: a newer gmdp
-  may add some), the per-attempt ``history`` with its calibration, and a ``run_id`` equal to its folder's.
+  may add some), the per-attempt ``history`` with its calibration, and a ``run_id`` equal to its folder's;
+  the folder's name must also be the run id that its algo, group, env, seed, preset and overrides make
+  (:func:`benchmarks.run_naming.run_id`), so a run.json copied into another run's folder is refused.
 * ``eval.csv`` (:func:`check_eval`): whole lines, complete integer ``env_step`` / ``episode``, finite
   ``return`` and ``wall_time``; the optional ``elapsed_s`` and probe columns finite where given, the
   probe's three columns given together; each (env_step, episode) once, episodes 0..n-1 per evaluation.
+* ``progress.json`` (:func:`check_progress`): the runner's live fields, each of its type; a reader drops
+  a file that fails (it feeds only progress bars).
 * ``train.csv`` (:func:`check_train`): whole lines, complete non-decreasing integer ``env_step``, no
   infinite value.
 * a checkpoint against its run (:func:`check_checkpoint_of_run`, :func:`check_checkpoint_step`): the
@@ -34,8 +38,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import pandas as pd
 
+from benchmarks import run_naming
+
 __all__ = ["Invalid", "check_meta", "check_eval", "check_eval_of_meta", "check_train", "check_whole_lines",
-           "meta_mismatch", "check_checkpoint_of_run", "check_checkpoint_step", "remove_leftover_temps", "STATUSES"]
+           "meta_mismatch", "check_progress", "check_checkpoint_of_run", "check_checkpoint_step", "remove_leftover_temps", "STATUSES"]
 
 #: The states a run.json may record (``partial``: interrupted; see ``benchmarks.store.run_state``).
 STATUSES = ("pending", "running", "partial", "done", "failed")
@@ -161,6 +167,20 @@ _META = _mapping({
 }, required=META_REQUIRED)
 
 
+#: progress.json, as the runner writes it; it only feeds progress bars, so readers drop one that fails this.
+_PROGRESS = _mapping({"run_id": _str, "env_step": _int(0), "eval_step": _optional(_int(0)), "target": _int(0),
+                      "last_eval": _optional(_num(None)), "steps_per_s": _optional(_num()), "status": _str,
+                      "updated": _num()})
+
+
+def check_progress(progress: Any) -> dict[str, Any]:
+    """``progress`` (a parsed progress.json) if it fits the runner's fields, else :class:`Invalid`."""
+    what = _PROGRESS(progress)
+    if what is not None:
+        raise Invalid(what)
+    return progress
+
+
 def check_meta(meta: Any, run_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """``meta`` (a parsed run.json) if it fits the schema above, else :class:`Invalid` saying what not;
     ``run_dir``: its folder, whose name a recorded ``run_id`` must be."""
@@ -169,8 +189,15 @@ def check_meta(meta: Any, run_dir: str | os.PathLike[str] | None = None) -> dict
     what = _META(meta)
     if what is not None:
         raise Invalid(what)
-    if run_dir is not None and "run_id" in meta and meta["run_id"] != Path(run_dir).name:
-        raise Invalid(f"its run_id {_short(meta['run_id'])} is not its folder's name {Path(run_dir).name!r}")
+    if run_dir is not None:
+        folder = Path(run_dir).name
+        if "run_id" in meta and meta["run_id"] != folder:
+            raise Invalid(f"its run_id {_short(meta['run_id'])} is not its folder's name {folder!r}")
+        named = run_naming.run_id(run_naming.variant_name(meta["algo"], meta.get("group")), meta["env"], meta["seed"],
+                                  meta["preset"], meta.get("overrides") or {})
+        if named != folder:
+            raise Invalid(f"its algo, group, env, seed, preset and overrides are those of run {named!r}, "
+                          f"not of its folder {folder!r}")
     return meta
 
 

@@ -22,7 +22,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from benchmarks.store import algo_label, run_id, variant_name
+from benchmarks.run_naming import algo_label, run_id, variant_name
 
 logger = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        """Folder name of the run (see :func:`benchmarks.store.run_id`)."""
+        """Folder name of the run (see :func:`benchmarks.run_naming.run_id`)."""
         return run_id(variant_name(self.algo, self.group), self.env, self.seed, self.preset, self.overrides)
 
     def agent_overrides(self) -> dict[str, Any]:
@@ -322,7 +322,12 @@ def check_groups(algos: Sequence[AlgoSpec], envs: Sequence[str]) -> None:
             info = env_info(e)
             if info["dim"] is None:
                 raise SpecError(f"env {e!r} exposes no symmetry, so {a.text!r} cannot run on it")
-            allowed = info["available_groups"] + info["continuous_groups"]
+            continuous = _agents().takes_continuous_group(a.name)
+            if a.group in info["continuous_groups"] and not continuous:
+                raise SpecError(f"{a.text!r}: {a.name} needs a finite group ({a.group} is continuous, and replay "
+                                f"augmentation stacks every element); finite groups for {e}: "
+                                f"{', '.join(info['available_groups'])}")
+            allowed = info["available_groups"] + (info["continuous_groups"] if continuous else ())
             if a.group not in allowed:
                 raise SpecError(f"unknown group {a.group!r} for {e} (dim {info['dim']}); "
                                 f"allowed: {', '.join(allowed)}")

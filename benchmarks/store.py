@@ -25,7 +25,6 @@ import contextlib
 import datetime as _dt
 import errno
 import fcntl
-import hashlib
 import io
 import json
 import logging
@@ -41,6 +40,7 @@ import pandas as pd
 
 from agents.atomic import atomic_write
 from benchmarks import run_files
+from benchmarks.run_naming import json_default, variant_name
 
 logger = logging.getLogger(__name__)
 
@@ -74,15 +74,6 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     atomic_write(path, lambda f: f.write(data))
 
 
-def _json_default(obj: Any) -> Any:
-    """JSON fallback for numpy scalars/arrays, paths, tuples and other odd config values."""
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    if isinstance(obj, (set, frozenset)):
-        return sorted(obj)
-    return str(obj)
-
-
 def _finite_or_none(obj: Any) -> Any:
     """Replace non-finite floats by None so that run.json stays strict JSON."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -96,7 +87,7 @@ def _finite_or_none(obj: Any) -> Any:
 
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> None:
     """Atomically write ``obj`` as indented, strict JSON (NaN/inf become null)."""
-    text = json.dumps(_finite_or_none(json.loads(json.dumps(obj, default=_json_default))),
+    text = json.dumps(_finite_or_none(json.loads(json.dumps(obj, default=json_default))),
                       indent=2, sort_keys=False, allow_nan=False)
     atomic_write_text(path, text + "\n")
 
@@ -192,23 +183,6 @@ def is_locked(run_dir: str | os.PathLike[str]) -> bool:
         os.close(fd)
 
 
-# --------------------------------------------------------------------------- naming
-def overrides_hash(overrides: Mapping[str, Any]) -> str:
-    """Short stable hash of the overrides (order-independent, type-sensitive: 1 and 1.0 differ)."""
-    blob = json.dumps({k: overrides[k] for k in sorted(overrides)}, default=_json_default, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:8]
-
-
-def slug(text: str) -> str:
-    """File-name safe version of an id (run folders, figure names): '/' and ':' become '_'."""
-    return "".join(c if c.isalnum() or c in "-._" else "_" for c in text)
-
-
-def run_id(algo_label: str, env_id: str, seed: int, preset: str, overrides: Mapping[str, Any]) -> str:
-    """Folder name of a run: ``<algo[-group]>__<env>__s<seed>__<preset>__<overrides hash>``."""
-    return f"{slug(algo_label)}__{slug(env_id)}__s{seed}__{slug(preset)}__{overrides_hash(overrides)}"
-
-
 # --------------------------------------------------------------------------- one run's files
 def _in_run_dir(name: str) -> property:
     """A read-only path attribute: the file ``name`` in the run folder."""
@@ -232,7 +206,7 @@ class RunFiles:
         """run.json as a dict, or None if the run was never started; :class:`DamagedRun` if unreadable."""
         try:
             meta = read_json(self.meta_path)
-        except (ValueError, OSError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        except (ValueError, OSError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError: ValueErrors
             raise _damaged(self.meta_path, e) from None
         if meta is None:
             return None
@@ -318,10 +292,11 @@ class RunFiles:
         atomic_write_json(self.progress_path, dict(progress))
 
     def read_progress(self) -> dict[str, Any] | None:
-        """progress.json or None; a concurrent replace can never yield a partial file."""
+        """progress.json, or None where there is none or it is damaged (it feeds only progress bars)."""
         try:
-            return read_json(self.progress_path)
-        except (json.JSONDecodeError, OSError):
+            progress = read_json(self.progress_path)
+            return None if progress is None else run_files.check_progress(progress)
+        except (ValueError, OSError, RecursionError):  # a damaged file only costs its progress bar
             return None
 
 
@@ -409,19 +384,6 @@ def run_state(meta: Mapping[str, Any], run_dir: str | os.PathLike[str]) -> str:
 META_COLUMNS = ("run_id", "algo", "group", "label", "env", "seed", "preset", "overrides", "status")
 
 
-def variant_name(algo: str, group: str | None) -> str:
-    """The one name of an algorithm with its group, in run ids and labels: ``eq-tdmpc-O``, ``tdmpc``."""
-    return f"{algo}-{group}" if group else str(algo)
-
-
-def algo_label(algo: str, group: str | None, overrides: Mapping[str, Any]) -> str:
-    """Display name of an algorithm variant: ``eq-tdmpc-O``, plus ``[k=v,...]`` for extra overrides."""
-    base = variant_name(algo, group)
-    if overrides:
-        base += "[" + ",".join(f"{k}={overrides[k]}" for k in sorted(overrides)) + "]"
-    return base
-
-
 def _assign_labels(rows: list[dict[str, Any]], overrides: list[Mapping[str, Any]]) -> None:
     """Label each run by ``algo[-group]``, adding only what tells variants in this store apart.
 
@@ -436,7 +398,7 @@ def _assign_labels(rows: list[dict[str, Any]], overrides: list[Mapping[str, Any]
     for base, idx in groups.items():
         keys = sorted(set().union(*(overrides[i].keys() for i in idx)))
         varying = [k for k in keys
-                   if len({json.dumps(overrides[i].get(k), default=_json_default) for i in idx}) > 1]
+                   if len({json.dumps(overrides[i].get(k), default=json_default) for i in idx}) > 1]
         presets = {rows[i]["preset"] for i in idx}
         for i in idx:
             label = base
@@ -553,7 +515,7 @@ def load_runs(root: str | os.PathLike[str]) -> pd.DataFrame:
             "env": env,
             "seed": meta.get("seed"),
             "preset": meta.get("preset"),
-            "overrides": json.dumps(ov, sort_keys=True, default=_json_default),
+            "overrides": json.dumps(ov, sort_keys=True, default=json_default),
             "status": DAMAGED if damage else run_state(meta, d),
             "env_steps": int(meta.get("env_steps", 0) or 0),
             "target_steps": meta.get("steps"),

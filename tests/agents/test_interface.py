@@ -44,6 +44,7 @@ def test_names() -> None:
     assert agents.agent_class("tdmpc-aug") is agents.agent_class("tdmpc")
     assert agents.config_fields("sac-aug") == agents.config_fields("sac")
     assert [agents.group_field(a) for a in agents.ALGOS] == [None, "group", None, "augment", "augment"]
+    assert [agents.takes_continuous_group(a) for a in agents.ALGOS] == [False, True, False, False, False]
 
 
 @pytest.mark.parametrize("algo", ["tdmpc", "sac"])

@@ -12,6 +12,7 @@ import pytest
 from agents import presets
 from benchmarks import spec
 from benchmarks.cli import main
+from run_folders import named_run
 
 ENV3D = "GMDP/PointMass3D-1ball-v0"
 ROOT = Path(__file__).resolve().parents[2]
@@ -27,6 +28,9 @@ BAD_INPUTS = [
     ({"algos": "tdmpc:O"}, (), "takes no symmetry group"),
     ({"algos": "eq-tdmpc:D4"}, (), "unknown group 'D4'"),  # a 2D group on a 3D task
     ({"algos": "sac-aug:D4"}, (), "unknown group 'D4'"),
+    # augmentation stacks a finite group's elements (eq-tdmpc:O3 runs: test_continuous_group_sweep_needs_no_escnn)
+    ({"algos": "tdmpc-aug:O3"}, (), "tdmpc-aug needs a finite group (O3 is continuous"),
+    ({"algos": "sac-aug:O2", "envs": "GMDP/Reacher-easy-v0"}, (), "sac-aug needs a finite group (O2 is continuous"),
     ({}, ("--set", "augment=O"), "--algos tdmpc-aug:<group>"),
     ({}, ("--probe-states", "-1"), "non-negative integer"),
     ({}, ("--preset", "fast"), "unknown preset 'fast'"),
@@ -193,23 +197,21 @@ def test_status_plot_report_on_missing_dir(tmp_path: Path, capsys: pytest.Captur
 
 def test_status_plot_report_name_a_damaged_run_in_one_line_and_go_on(tmp_path: Path, capsys: pytest.CaptureFixture,
                                                                      caplog: pytest.LogCaptureFixture) -> None:
-    from benchmarks.store import RunFiles
-
+    runs = {}
     for algo, group in (("tdmpc", None), ("eq-tdmpc", "O")):
         for seed in (0, 1, 2):
-            f = RunFiles(tmp_path / f"{algo}_{seed}")
-            f.dir.mkdir()
-            f.write_meta({"algo": algo, "group": group, "env": ENV3D, "seed": seed, "preset": "smoke",
-                          "overrides": {}, "status": "done", "env_steps": 1000, "steps": 1000,
-                          "max_return": 1000.0})
+            f = runs[algo, seed] = named_run(tmp_path, {
+                "algo": algo, "group": group, "env": ENV3D, "seed": seed, "preset": "smoke", "overrides": {},
+                "status": "done", "env_steps": 1000, "steps": 1000, "max_return": 1000.0})
             f.put_eval(500, [100.0 + seed], wall_time=0.0)
             f.put_eval(1000, [200.0 + 10 * seed], wall_time=0.0)
-    (tmp_path / "tdmpc_2" / "run.json").write_text('{"algo": "tdm')  # cut off mid-write by a bad copy
-    damaged = f"{tmp_path / 'tdmpc_2' / 'run.json'}: damaged (JSONDecodeError"
+    bad = runs["tdmpc", 2]
+    bad.meta_path.write_text('{"algo": "tdm')  # cut off mid-write by a bad copy
+    damaged = f"{bad.meta_path}: damaged (JSONDecodeError"
 
     assert main(["status", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    (line,) = [ln for ln in out.splitlines() if ln.startswith("tdmpc_2 ")]
+    (line,) = [ln for ln in out.splitlines() if ln.startswith(f"{bad.dir.name} ")]
     assert " damaged " in line and damaged in line
     assert out.count(" done ") == 5 and "total: 1 damaged, 5 done" in out
 
@@ -222,7 +224,7 @@ def test_status_plot_report_name_a_damaged_run_in_one_line_and_go_on(tmp_path: P
     assert "## Damaged runs (left out)" in r.stdout and damaged in r.stdout
     assert "Score: return / 1000." in r.stdout
     (warning,) = [ln for ln in r.stderr.splitlines() if "damaged" in ln]
-    assert warning.startswith("run tdmpc_2 is damaged and left out: ") and damaged in warning
+    assert warning.startswith(f"run {bad.dir.name} is damaged and left out: ") and damaged in warning
 
     with caplog.at_level("WARNING", logger="benchmarks"):
         assert main(["plot", str(tmp_path), "--out", str(tmp_path / "plots"), "--reps", "50"]) == 0
@@ -231,12 +233,8 @@ def test_status_plot_report_name_a_damaged_run_in_one_line_and_go_on(tmp_path: P
 
 
 def test_plot_envs_names_an_unknown_or_empty_selection(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from benchmarks.store import RunFiles
-
-    f = RunFiles(tmp_path / "tdmpc_0")
-    f.dir.mkdir()
-    f.write_meta({"algo": "tdmpc", "group": None, "env": ENV3D, "seed": 0, "preset": "smoke", "overrides": {},
-                  "status": "done", "env_steps": 500, "steps": 500, "max_return": 1000.0})
+    f = named_run(tmp_path, {"algo": "tdmpc", "group": None, "env": ENV3D, "seed": 0, "preset": "smoke",
+                             "overrides": {}, "status": "done", "env_steps": 500, "steps": 500, "max_return": 1000.0})
     f.put_eval(500, [100.0], wall_time=0.0)
     for envs, message in (("GMDP/Nope-v0", f"no evaluation results of GMDP/Nope-v0; the envs here: {ENV3D}"),
                           (" , ", "--envs ' , ' names no env")):
@@ -275,13 +273,9 @@ def test_an_empty_out_is_bad_input_not_the_current_directory(tmp_path: Path, cap
 
 
 def _tiny_store(root: Path) -> Path:
-    from benchmarks.store import RunFiles
-
-    f = RunFiles(root / "store" / "r0")
-    f.dir.mkdir(parents=True)
-    f.write_meta({"run_id": "r0", "algo": "tdmpc", "group": None, "env": ENV3D, "seed": 0, "preset": "smoke",
-                  "overrides": {}, "status": "done", "env_steps": 200, "steps": 200, "max_return": 1000.0,
-                  "timings": {"total_s": 2.0}})
+    f = named_run(root / "store", {"algo": "tdmpc", "group": None, "env": ENV3D, "seed": 0, "preset": "smoke",
+                                   "overrides": {}, "status": "done", "env_steps": 200, "steps": 200,
+                                   "max_return": 1000.0, "timings": {"total_s": 2.0}})
     f.put_eval(200, [1.0], wall_time=1.0)
     return f.dir.parent
 

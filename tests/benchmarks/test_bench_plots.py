@@ -14,7 +14,7 @@ import pytest
 from test_bench_stats import ENVS, _frame
 
 from benchmarks import calibration, plots, report, stats
-from benchmarks.store import RunFiles
+from run_folders import named_run
 
 
 def test_report_curve_table_gives_the_curve_figures_numbers() -> None:
@@ -110,22 +110,18 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     eq_a = (df.label == "eq-tdmpc-O") & (df.env == ENVS[0])
     df.loc[eq_a & (df.env_step == 2000), "return"] = 0.9 * df.loc[eq_a & (df.env_step == 3000), "return"].to_numpy()
     for (label, algo, env, seed), g in df.groupby(["label", "algo", "env", "seed"]):
-        f = RunFiles(tmp_path / f"{label}_{env.replace('/', '_')}_{seed}")
-        f.dir.mkdir()
-        f.write_meta({"algo": algo, "group": "O" if algo == "eq-tdmpc" else None, "env": env, "seed": seed,
-                      "preset": "cpu", "overrides": {}, "status": "done", "env_steps": 3000, "steps": 3000,
-                      "timings": {"total_s": 3725.0}, "steps_per_s": 12.5,
-                      "param_counts": {"total": 1234 if algo == "tdmpc" else 1200},
-                      "history": [{"calibration": {"workload": calibration.WORKLOAD, "version": calibration.VERSION,
-                                                   "seconds": 0.1 * (1 + seed)}}]})
+        f = named_run(tmp_path, {
+            "algo": algo, "group": "O" if algo == "eq-tdmpc" else None, "env": env, "seed": seed, "preset": "cpu",
+            "overrides": {}, "status": "done", "env_steps": 3000, "steps": 3000, "timings": {"total_s": 3725.0},
+            "steps_per_s": 12.5, "param_counts": {"total": 1234 if algo == "tdmpc" else 1200},
+            "history": [{"calibration": {"workload": calibration.WORKLOAD, "version": calibration.VERSION,
+                                         "seconds": 0.1 * (1 + seed)}}]})
         for step, gs in g.groupby("env_step"):  # compute time 1 s an env step
             f.put_eval(int(step), gs["return"].tolist(), wall_time=0.0, elapsed_s=float(step))
     # An unfinished run (here interrupted: "partial") counts as a run but not in the cost columns.
-    f = RunFiles(tmp_path / "eq-tdmpc-O_running")
-    f.dir.mkdir()
-    f.write_meta({"algo": "eq-tdmpc", "group": "O", "env": ENVS[0], "seed": 2, "preset": "cpu", "overrides": {},
-                  "status": "running", "env_steps": 0, "steps": 3000, "timings": {"total_s": 5.0},
-                  "steps_per_s": 99.0})
+    running = named_run(tmp_path, {"algo": "eq-tdmpc", "group": "O", "env": ENVS[0], "seed": 2, "preset": "cpu",
+                                   "overrides": {}, "status": "running", "env_steps": 0, "steps": 3000,
+                                   "timings": {"total_s": 5.0}, "steps_per_s": 99.0})
     text = report.render(tmp_path, reps=100, seed=0)
     assert f"## {ENVS[0]}" in text and f"## {ENVS[1]}" in text
     section = text.split(f"## {ENVS[1]}")[0]
@@ -162,17 +158,15 @@ def test_report_table_from_store(tmp_path: Path) -> None:
     # A store whose runs are all unfinished says so instead of summing nothing.
     only = tmp_path / "only_running"
     only.mkdir()
-    (tmp_path / "eq-tdmpc-O_running").rename(only / "eq-tdmpc-O_running")
+    running.dir.rename(only / running.dir.name)
     assert "Compute of the whole store: no finished run yet." in report.render(only, reps=10, seed=0)
 
 
 def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: Path) -> None:
     for algo, group, gaps in (("eq-tdmpc", "O", [(0.0, 0.0), (2e-7, 5e-7)]), ("tdmpc", None, [(0.3, 0.9), (0.5, 1.1)])):
         for seed, (mean, mx) in enumerate(gaps):
-            f = RunFiles(tmp_path / f"{algo}_{seed}")
-            f.dir.mkdir()
-            f.write_meta({"algo": algo, "group": group, "env": ENVS[0], "seed": seed, "preset": "cpu",
-                          "overrides": {}, "status": "done", "env_steps": 2000, "steps": 2000})
+            f = named_run(tmp_path, {"algo": algo, "group": group, "env": ENVS[0], "seed": seed, "preset": "cpu",
+                                     "overrides": {}, "status": "done", "env_steps": 2000, "steps": 2000})
             f.put_eval(1000, [10.0], wall_time=0.0,
                        probe={"equivariance_mean": 9.0, "equivariance_max": 9.0, "equivariance_group": "I"})
             f.put_eval(2000, [20.0], wall_time=0.0,
@@ -185,7 +179,7 @@ def test_report_shows_the_equivariance_probe_of_the_final_evaluation(tmp_path: P
     assert cells["eq-tdmpc-O"][10] == "1e-07 / 5e-07 (O)"  # mean over seeds of the mean, max of the max
     assert cells["tdmpc"][10] == "0.4 / 1.1 (I)"
     # Runs from before the probe (no columns in eval.csv) show a dash.
-    for p in tmp_path.glob("tdmpc_*/eval.csv"):
+    for p in tmp_path.glob("tdmpc__*/eval.csv"):
         p.write_text("env_step,episode,return,wall_time\n2000,0,20.0,0.0\n")
     row = next(ln for ln in report.render(tmp_path, reps=50).splitlines() if ln.startswith("| tdmpc"))
     assert row.rstrip().endswith("| — |")

@@ -18,21 +18,20 @@ import pytest
 
 from benchmarks import store
 from benchmarks.store import RunFiles, RunLock, RunLocked
+from run_folders import named_run
 
 
-def _meta(run: str, algo: str = "tdmpc", seed: int = 0, **kw) -> dict:
-    return {"run_id": run, "algo": algo, "group": kw.get("group"), "env": "GMDP/PointMass3D-1ball-v0",
-            "seed": seed, "preset": "smoke", "overrides": {}, "status": kw.get("status", "done"),
-            "env_steps": kw.get("env_steps", 1000), "steps": 1000,
-            "timings": {"total_s": 3.0, "learn_s": 2.0, "eval_s": 1.0}, "steps_per_s": 500.0,
-            "param_counts": {"encoder": 10, "dynamics": 20}}
+def _new_run(root: Path, algo: str = "tdmpc", seed: int = 0, **kw) -> RunFiles:
+    """A run folder named by its run id, holding a run.json of ``kw``'s fields over a finished smoke run's."""
+    return named_run(root, {"algo": algo, "group": None, "env": "GMDP/PointMass3D-1ball-v0", "seed": seed,
+                             "preset": "smoke", "overrides": {}, "status": "done", "env_steps": 1000, "steps": 1000,
+                             "timings": {"total_s": 3.0, "learn_s": 2.0, "eval_s": 1.0}, "steps_per_s": 500.0,
+                             "param_counts": {"encoder": 10, "dynamics": 20}, **kw})
 
 
 def test_round_trip_long_format(tmp_path: Path) -> None:
     for seed in (0, 1):
-        f = RunFiles(tmp_path / f"r{seed}")
-        f.dir.mkdir()
-        f.write_meta(_meta(f.dir.name, seed=seed))
+        f = _new_run(tmp_path, seed=seed)
         f.put_eval(500, [100.0 + seed, 200.0], wall_time=1.0)
         f.put_eval(1000, [300.0, 400.0], wall_time=2.0)
     df = store.load(tmp_path)
@@ -168,20 +167,10 @@ def test_lock_excludes_second_holder_and_dies_with_process(tmp_path: Path) -> No
 
 
 def test_interrupted_running_run_reads_partial(tmp_path: Path) -> None:
-    f = RunFiles(tmp_path / "r")
-    f.dir.mkdir()
-    f.write_meta(_meta("r", status="running", env_steps=500))
+    f = _new_run(tmp_path, status="running", env_steps=500)
     assert store.load_runs(tmp_path)["status"].item() == "partial"  # nobody holds its lock
     with RunLock(f.dir):
         assert store.load_runs(tmp_path)["status"].item() == "running"
-
-
-def test_run_id_is_stable_and_separates_overrides() -> None:
-    a = store.run_id("eq-tdmpc-O", "GMDP/PointMass3D-1ball-v0", 3, "cpu", {"lr": 1e-3, "batch_size": 64})
-    b = store.run_id("eq-tdmpc-O", "GMDP/PointMass3D-1ball-v0", 3, "cpu", {"batch_size": 64, "lr": 1e-3})
-    c = store.run_id("eq-tdmpc-O", "GMDP/PointMass3D-1ball-v0", 3, "cpu", {"lr": 3e-4, "batch_size": 64})
-    assert a == b != c
-    assert a.startswith("eq-tdmpc-O__GMDP_PointMass3D-1ball-v0__s3__cpu__") and "/" not in a
 
 
 def test_load_empty_dir(tmp_path: Path) -> None:
@@ -190,17 +179,14 @@ def test_load_empty_dir(tmp_path: Path) -> None:
 
 
 def test_labels_show_only_overrides_that_tell_variants_apart(tmp_path: Path) -> None:
-    variants = [("a", "eq-tdmpc", "O", {"log_every": 5, "eq_pi": True}),
-                ("b", "eq-tdmpc", "O", {"log_every": 5, "eq_pi": False}),
-                ("c", "tdmpc", None, {"log_every": 5}),
-                ("d", "tdmpc", None, {"log_every": 5})]
-    for name, algo, group, ov in variants:
-        f = RunFiles(tmp_path / name)
-        f.dir.mkdir()
-        m = _meta(name, algo=algo, group=group)
-        m["overrides"] = ov
-        f.write_meta(m)
-    labels = store.load_runs(tmp_path).set_index("run_id")["label"].to_dict()
+    variants = {"a": ("eq-tdmpc", "O", {"log_every": 5, "eq_pi": True}),
+                "b": ("eq-tdmpc", "O", {"log_every": 5, "eq_pi": False}),
+                "c": ("tdmpc", None, {"log_every": 5}),
+                "d": ("tdmpc", None, {"log_every": 5})}
+    ids = {name: _new_run(tmp_path, algo=algo, group=group, seed=i, overrides=ov).dir.name
+           for i, (name, (algo, group, ov)) in enumerate(variants.items())}
+    by_id = store.load_runs(tmp_path).set_index("run_id")["label"].to_dict()
+    labels = {name: by_id[rid] for name, rid in ids.items()}
     assert labels == {"a": "eq-tdmpc-O[eq_pi=True]", "b": "eq-tdmpc-O[eq_pi=False]", "c": "tdmpc", "d": "tdmpc"}
     # the settings read back from a label are the ones it was made with
     assert store.label_settings(labels["b"]) == {"eq_pi=False"} and store.label_settings(labels["c"]) == set()
@@ -208,10 +194,7 @@ def test_labels_show_only_overrides_that_tell_variants_apart(tmp_path: Path) -> 
 
 
 def test_probe_columns_round_trip_and_old_runs_still_load(tmp_path: Path) -> None:
-    new, old = RunFiles(tmp_path / "new"), RunFiles(tmp_path / "old")
-    for f, seed in ((new, 0), (old, 1)):
-        f.dir.mkdir()
-        f.write_meta(_meta(f.dir.name, seed=seed))
+    new, old = _new_run(tmp_path, seed=0), _new_run(tmp_path, seed=1)
     probe = {"equivariance_mean": 1e-7, "equivariance_max": 3e-7, "equivariance_group": "O"}
     new.put_eval(500, [1.0, 2.0], wall_time=0.0, probe=probe)
     new.put_eval(1000, [3.0, 4.0], wall_time=0.0)  # an evaluation without a probe
@@ -219,19 +202,17 @@ def test_probe_columns_round_trip_and_old_runs_still_load(tmp_path: Path) -> Non
     old.eval_path.write_text("env_step,episode,return,wall_time\n500,0,5.0,0.0\n")
     df = store.load(tmp_path)
     assert list(df.columns[-3:]) == list(store.PROBE_COLUMNS) and len(df) == 5
-    got = df[df["run_id"] == "new"].set_index(["env_step", "episode"])
+    got = df[df["run_id"] == new.dir.name].set_index(["env_step", "episode"])
     assert got.loc[(500, 1), "equivariance_mean"] == 1e-7 and got.loc[(500, 0), "equivariance_group"] == "O"
     assert pd.isna(got.loc[(1000, 0), "equivariance_max"])
-    assert df.loc[df["run_id"] == "old", "equivariance_mean"].isna().all()
+    assert df.loc[df["run_id"] == old.dir.name, "equivariance_mean"].isna().all()
     assert df["equivariance_mean"].dtype == "float64"
     new.put_eval(500, [1.5, 2.5], wall_time=0.0, probe=probe)  # still idempotent by step
     assert new.read_eval()["env_step"].tolist() == [500, 500, 1000, 1000]
 
 
-def _healthy_run(root: Path, name: str, seed: int = 0, **meta) -> RunFiles:
-    f = RunFiles(root / name)
-    f.dir.mkdir()
-    f.write_meta({**_meta(name, seed=seed), **meta})
+def _healthy_run(root: Path, seed: int = 0, **meta) -> RunFiles:
+    f = _new_run(root, seed=seed, **meta)
     f.put_eval(1000, [300.0, 400.0], wall_time=1.0)
     f.put_train([{"env_step": 500, "value_loss": 0.1}, {"env_step": 1000, "value_loss": 0.2}], after_step=0)
     return f
@@ -239,7 +220,7 @@ def _healthy_run(root: Path, name: str, seed: int = 0, **meta) -> RunFiles:
 
 DAMAGE = {  # file -> (what is written into it, what the one-line error says)
     "run.json": [(b'{"run_id": "r", "status": "do', "JSONDecodeError"), (b"\xff\xfe\x00", "UnicodeDecodeError"),
-                 (b"[1, 2]", "holds a JSON list, not an object")],
+                 (b"[1, 2]", "holds a JSON list, not an object"), (b"[" * 100_000, "RecursionError")],
     "eval.csv": [(b"env_step,episode,return,wall_time\n1000,0,300.0,1.0\n1000,1", "its last line is cut"),
                  (b"env_step,episode,return,wall_time\n1000,0,300.0,1.0\n1000,1\n", "missing or non-numeric"),
                  (b"\x00\x9f\xffgarbage\n\x01,\x02\n", "damaged ("),
@@ -251,7 +232,7 @@ DAMAGE = {  # file -> (what is written into it, what the one-line error says)
 
 @pytest.mark.parametrize("name,content,message", [(n, c, m) for n, cases in DAMAGE.items() for c, m in cases])
 def test_a_damaged_file_is_one_line_naming_it(tmp_path: Path, name: str, content: bytes, message: str) -> None:
-    f = _healthy_run(tmp_path, "r")
+    f = _healthy_run(tmp_path)
     f.check()  # the control: the same folder before the damage reads fine
     (f.dir / name).write_bytes(content)
     with pytest.raises(store.DamagedRun) as err:
@@ -260,30 +241,51 @@ def test_a_damaged_file_is_one_line_naming_it(tmp_path: Path, name: str, content
     assert text.startswith(f"{f.dir / name}: damaged (") and message in text and "\n" not in text, text
 
 
+@pytest.mark.parametrize("field,value", [("seed", 3), ("algo", "sac"), ("group", "O"), ("env", "GMDP/Reacher-easy-v0"),
+                                         ("preset", "cpu"), ("overrides", {"lr": 0.1})])
+def test_a_run_json_of_another_run_is_damaged(tmp_path: Path, field: str, value: object) -> None:
+    f = _healthy_run(tmp_path)
+    f.check()  # the control: its own run.json
+    meta = json.loads(f.meta_path.read_text())
+    f.meta_path.write_text(json.dumps({**meta, field: value}))  # run_id still the folder's: only the field lies
+    with pytest.raises(store.DamagedRun) as err:
+        f.check()
+    assert (f"{f.meta_path}: damaged (its algo, group, env, seed, preset and overrides are those of run "
+            in str(err.value)) and f"not of its folder {f.dir.name!r}" in str(err.value)
+
+
+def test_a_damaged_progress_file_costs_only_its_progress_bar(tmp_path: Path) -> None:
+    f = _healthy_run(tmp_path)
+    good = {"run_id": f.dir.name, "env_step": 500, "target": 1000, "last_eval": None, "status": "running"}
+    f.progress_path.write_text(json.dumps(good))
+    assert f.read_progress() == good  # the control
+    for content in ("[" * 100_000, '{"env_step": "abc"}', "[1]", '{"last_eval": "high"}', "\xff"):
+        f.progress_path.write_text(content)
+        assert f.read_progress() is None, content
+
+
 def test_damaged_run_folders_are_reported_and_the_others_load(tmp_path: Path, caplog) -> None:
-    for seed in range(3):
-        _healthy_run(tmp_path, f"r{seed}", seed=seed)
-    (tmp_path / "r0" / "run.json").write_text('{"status": ')
-    (tmp_path / "r1" / "eval.csv").write_bytes(b"\x00\xff\xfe")
+    r0, r1, r2 = (_healthy_run(tmp_path, seed=seed).dir.name for seed in range(3))
+    (tmp_path / r0 / "run.json").write_text('{"status": ')
+    (tmp_path / r1 / "eval.csv").write_bytes(b"\x00\xff\xfe")
     runs = store.load_runs(tmp_path).set_index("run_id")
-    assert runs["status"].to_dict() == {"r0": "damaged", "r1": "damaged", "r2": "done"}
-    assert "r0/run.json: damaged (JSONDecodeError" in runs.loc["r0", "error"]
-    assert "r1/eval.csv: damaged (" in runs.loc["r1", "error"]
-    assert runs.loc["r1", "algo"] == "tdmpc" and pd.isna(runs.loc["r1", "label"])  # readable meta, no label
-    assert runs.loc["r2", "label"] == "tdmpc"
+    assert runs["status"].to_dict() == {r0: "damaged", r1: "damaged", r2: "done"}
+    assert f"{r0}/run.json: damaged (JSONDecodeError" in runs.loc[r0, "error"]
+    assert f"{r1}/eval.csv: damaged (" in runs.loc[r1, "error"]
+    assert runs.loc[r1, "algo"] == "tdmpc" and pd.isna(runs.loc[r1, "label"])  # readable meta, no label
+    assert runs.loc[r2, "label"] == "tdmpc"
     with caplog.at_level("WARNING", logger="benchmarks.store"):
         df = store.load(tmp_path)
-    assert set(df["run_id"]) == {"r2"} and len(df) == 2
-    assert sorted(r.getMessage().split(" is damaged")[0] for r in caplog.records) == ["run r0", "run r1"]
+    assert set(df["run_id"]) == {r2} and len(df) == 2
+    assert sorted(r.getMessage().split(" is damaged")[0] for r in caplog.records) == [f"run {r0}", f"run {r1}"]
 
 
 def test_scores_use_the_maximum_return_the_run_recorded(tmp_path: Path) -> None:
     cases = {"gmdp": {"max_return": 1000.0}, "half": {"max_return": 500.0}, "raw": {"max_return": None},
              # from before run.json held it: what the env declares now (GMDP: 1000), else raw returns
              "old-gmdp": {}, "old-other": {"env": "NoSuchModule:Gone-v0"}}
-    for i, (name, meta) in enumerate(cases.items()):
-        _healthy_run(tmp_path, name, seed=i, **meta)
-    df = store.load(tmp_path).drop_duplicates("run_id").set_index("run_id")
+    ids = {_healthy_run(tmp_path, seed=i, **meta).dir.name: name for i, (name, meta) in enumerate(cases.items())}
+    df = store.load(tmp_path).drop_duplicates("run_id").set_index("run_id").rename(index=ids)
     assert df.loc["gmdp", "score"] == df.loc["old-gmdp", "score"] == 0.3
     assert df.loc["half", "score"] == 0.6 and df.loc["half", "score_unit"] == "return / 500"
     assert df.loc["raw", "score"] == df.loc["old-other", "score"] == 300.0
