@@ -41,7 +41,8 @@ import pandas as pd
 from benchmarks import run_naming
 
 __all__ = ["Invalid", "check_meta", "check_eval", "check_eval_of_meta", "check_train", "check_whole_lines",
-           "meta_mismatch", "check_progress", "check_checkpoint_of_run", "check_checkpoint_step", "remove_leftover_temps", "STATUSES"]
+           "meta_mismatch", "check_progress", "check_checkpoint_of_run", "check_checkpoint_step",
+           "remove_leftover_temps", "STATUSES"]
 
 #: The states a run.json may record (``partial``: interrupted; see ``benchmarks.store.run_state``).
 STATUSES = ("pending", "running", "partial", "done", "failed")
@@ -183,7 +184,7 @@ def check_progress(progress: Any) -> dict[str, Any]:
 
 def check_meta(meta: Any, run_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """``meta`` (a parsed run.json) if it fits the schema above, else :class:`Invalid` saying what not;
-    ``run_dir``: its folder, whose name a recorded ``run_id`` must be."""
+    ``run_dir``: its folder, whose name a recorded ``run_id`` and the run id its identity makes must be."""
     if not isinstance(meta, dict):
         raise Invalid(f"holds a JSON {type(meta).__name__}, not an object")
     what = _META(meta)
