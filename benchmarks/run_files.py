@@ -10,7 +10,7 @@ tell a wrong number inside its range from a right one.
   status, steps, env steps), each known key of its type and range (unknown keys are kept: a newer gmdp
   may add some), the per-attempt ``history`` with its calibration, and a ``run_id`` equal to its folder's;
   the folder's name must also be the run id that its algo, group, env, seed, preset and overrides make
-  (:func:`benchmarks.run_naming.run_id`), so a run.json copied into another run's folder is refused.
+  (:func:`benchmarks.run_naming.run_id_of`), so a run.json copied into another run's folder is refused.
 * ``eval.csv`` (:func:`check_eval`): whole lines, complete integer ``env_step`` / ``episode``, finite
   ``return`` and ``wall_time``; the optional ``elapsed_s`` and probe columns finite where given, the
   probe's three columns given together; each (env_step, episode) once, episodes 0..n-1 per evaluation.
@@ -194,8 +194,7 @@ def check_meta(meta: Any, run_dir: str | os.PathLike[str] | None = None) -> dict
         folder = Path(run_dir).name
         if "run_id" in meta and meta["run_id"] != folder:
             raise Invalid(f"its run_id {_short(meta['run_id'])} is not its folder's name {folder!r}")
-        named = run_naming.run_id(run_naming.variant_name(meta["algo"], meta.get("group")), meta["env"], meta["seed"],
-                                  meta["preset"], meta.get("overrides") or {})
+        named = run_naming.run_id_of(meta)
         if named != folder:
             raise Invalid(f"its algo, group, env, seed, preset and overrides are those of run {named!r}, "
                           f"not of its folder {folder!r}")

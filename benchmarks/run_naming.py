@@ -11,7 +11,7 @@ import hashlib
 import json
 from typing import Any, Mapping
 
-__all__ = ["json_default", "overrides_hash", "slug", "run_id", "variant_name", "algo_label"]
+__all__ = ["json_default", "overrides_hash", "slug", "run_id", "run_id_of", "variant_name", "algo_label"]
 
 
 def json_default(obj: Any) -> Any:
@@ -37,6 +37,12 @@ def slug(text: str) -> str:
 def run_id(algo_label: str, env_id: str, seed: int, preset: str, overrides: Mapping[str, Any]) -> str:
     """Folder name of a run: ``<algo[-group]>__<env>__s<seed>__<preset>__<overrides hash>``."""
     return f"{slug(algo_label)}__{slug(env_id)}__s{seed}__{slug(preset)}__{overrides_hash(overrides)}"
+
+
+def run_id_of(meta: Mapping[str, Any]) -> str:
+    """The run id that a run.json's identity (algo, group, env, seed, preset, overrides) makes."""
+    return run_id(variant_name(meta["algo"], meta.get("group")), meta["env"], meta["seed"], meta["preset"],
+                  meta.get("overrides") or {})
 
 
 def variant_name(algo: str, group: str | None) -> str:

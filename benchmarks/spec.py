@@ -318,11 +318,11 @@ def check_groups(algos: Sequence[AlgoSpec], envs: Sequence[str]) -> None:
     for a in algos:
         if a.group is None:
             continue
+        continuous = _agents().takes_continuous_group(a.name)
         for e in envs:
             info = env_info(e)
             if info["dim"] is None:
                 raise SpecError(f"env {e!r} exposes no symmetry, so {a.text!r} cannot run on it")
-            continuous = _agents().takes_continuous_group(a.name)
             if a.group in info["continuous_groups"] and not continuous:
                 raise SpecError(f"{a.text!r}: {a.name} needs a finite group ({a.group} is continuous, and replay "
                                 f"augmentation stacks every element); finite groups for {e}: "

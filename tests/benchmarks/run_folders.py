@@ -12,8 +12,7 @@ from benchmarks.store import RunFiles
 def named_run(root: Path, meta: Mapping[str, Any]) -> RunFiles:
     """A new folder under ``root`` named by the run id of ``meta`` (its algo, group, env, seed, preset and
     overrides), holding ``meta`` with that ``run_id`` as its run.json."""
-    rid = run_naming.run_id(run_naming.variant_name(meta["algo"], meta.get("group")), meta["env"], meta["seed"],
-                            meta["preset"], meta.get("overrides") or {})
+    rid = run_naming.run_id_of(meta)
     files = RunFiles(Path(root) / rid)
     files.dir.mkdir(parents=True)
     files.write_meta({**meta, "run_id": rid})
