@@ -93,7 +93,8 @@ class TDMPCConfig(RunConfig):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.max_buffer_size < 2 * self.horizon:
-            raise ValueError(f"max_buffer_size must be >= 2*horizon, got {self.max_buffer_size}")
+            raise ValueError(f"max_buffer_size ({self.max_buffer_size}) must be >= 2*horizon "
+                             f"({2 * self.horizon}, from horizon={self.horizon})")
         if not isinstance(self.augment, str):
             raise ValueError(f"augment must be a group name, 'auto' or '' (off), got {self.augment!r}")
         if not 0.0 < self.min_std <= self.max_std:

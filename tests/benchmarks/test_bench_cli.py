@@ -37,6 +37,7 @@ BAD_INPUTS = [
     ({}, ("--set", "no_such_key=1"), "unknown --set key 'no_such_key'"),
     ({}, ("--set", "lr=abc"), "lr"),
     ({}, ("--set", "batch_size=-3"), "batch_size"),
+    ({}, ("--set", "horizon=1e9"), "max_buffer_size (100000) must be >= 2*horizon (2000000000, from horizon="),
     ({}, ("--set", "seed=3"), "--seeds"),
     ({}, ("--set", "nokeyvalue"), "key=value"),
     ({}, ("--seeds", "0"), "positive integer"),
