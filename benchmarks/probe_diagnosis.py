@@ -98,6 +98,7 @@ def diagnose(agent: Any, env: Any, seed: int, *, episodes: int = 5, probe_states
     from agents.group_choice import default_group
     from benchmarks.probe import VisitedStates, pick_states
     from benchmarks.runner import eval_seed
+    from gmdp_envs import probed_elements
 
     step = agent.env_steps
     visited = VisitedStates(env)
@@ -105,7 +106,8 @@ def diagnose(agent: Any, env: Any, seed: int, *, episodes: int = 5, probe_states
     states = pick_states(visited.states, probe_states)
     sym = env.unwrapped.symmetry
     field = agents.group_field(agents.algo_name(type(agent)))  # the group the runner's probe uses
-    mats = sym.group_matrices((getattr(agent.config, field) if field else "") or default_group(sym))
+    # The runner's probe's elements: all of a finite group, or its Haar-random draw of a continuous one.
+    mats = probed_elements(sym, (getattr(agent.config, field) if field else "") or default_group(sym))
     probe_seed = eval_seed(seed, step)
     policy = agent.probe_policy(probe_seed)
     u = float(agent._probe_noise(probe_seed).elite_u)  # the draw probe_policy makes from the same seed

@@ -40,7 +40,7 @@ from gmdp_envs._headless import choose_gl_backend
 choose_gl_backend()  # before any env module imports dm_control
 
 
-from gmdp_envs.equivariance_probe import EquivarianceGap, policy_equivariance
+from gmdp_envs.equivariance_probe import EquivarianceGap, policy_equivariance, probed_elements
 from gmdp_envs.group_matrices import GroupMatrices
 from gmdp_envs.point_groups import FiniteGroup, finite_group
 from gmdp_envs.symmetry import KINDS, Field, GeometricSymmetry, make_fields
@@ -60,6 +60,7 @@ __all__ = [
     "finite_group",
     "make_fields",
     "policy_equivariance",
+    "probed_elements",
     "symmetry_gap",
 ]
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from gmdp_envs.group_matrices import GroupMatrices
 
-__all__ = ["EquivarianceGap", "policy_equivariance"]
+__all__ = ["EquivarianceGap", "policy_equivariance", "probed_elements"]
 
 
 @dataclass(frozen=True, eq=False)  # an array field: no elementwise-ambiguous ==
@@ -48,6 +48,14 @@ class EquivarianceGap:
     per_element: np.ndarray = field(repr=False)
 
 
+def probed_elements(symmetry: Any, group: str, *, n_elements: int = 24, rng: Any = 0) -> GroupMatrices:
+    """The elements :func:`policy_equivariance` probes: every element of a finite ``group``, or the identity and
+    ``n_elements`` Haar-random elements (drawn with ``rng``) of a continuous one."""
+    if group in getattr(symmetry, "continuous_groups", list)():
+        return GroupMatrices.sample(symmetry, group, n_elements, rng)
+    return symmetry.group_matrices(group)
+
+
 def policy_equivariance(policy: Callable[..., Any], symmetry: Any, group: str, states: Any, *,
                         noise_frame: bool = False, n_elements: int = 24, rng: Any = 0) -> EquivarianceGap:
     """Mean and max of ``|pi(rho_S(g) s) - rho_A(g) pi(s)|`` over every element ``g`` of ``group`` and ``states``.
@@ -67,10 +75,7 @@ def policy_equivariance(policy: Callable[..., Any], symmetry: Any, group: str, s
         ValueError: for an unknown group, states of the wrong shape or non-finite, or a policy whose
             action is not a finite ``(act_dim,)`` vector.
     """
-    if group in getattr(symmetry, "continuous_groups", list)():
-        mats = GroupMatrices.sample(symmetry, group, n_elements, rng)
-    else:
-        mats = symmetry.group_matrices(group)
+    mats = probed_elements(symmetry, group, n_elements=n_elements, rng=rng)
     s = np.asarray(states)
     if s.ndim != 2 or s.shape[0] < 1 or s.shape[1] != mats.obs_dim:
         raise ValueError(f"states must have shape (N >= 1, {mats.obs_dim}), got {s.shape}")

@@ -47,17 +47,21 @@ def test_parting_sees_a_draw_that_picks_another_candidate() -> None:
 
 
 @pytest.mark.slow
-def test_the_cli_replays_the_probe_of_a_checkpoint(tmp_path, caplog) -> None:
+@pytest.mark.parametrize("env_id, group, backend, pairs", [
+    ("GMDP/PointMass3D-1ball-v0", "O", "fourier", 2 * 24),  # every element
+    ("GMDP/Reacher-easy-v0", "O2", "auto", 2 * 25),         # the identity and the probe's 24 Haar-random draws
+])
+def test_the_cli_replays_the_probe_of_a_checkpoint(tmp_path, caplog, env_id, group, backend, pairs) -> None:
     import agents
 
-    env = gym.make("GMDP/PointMass3D-1ball-v0")
+    env = gym.make(env_id)
     env.reset(seed=0)
-    agent = agents.make("eq-tdmpc", env, preset="smoke", seed=0, group="O", backend="fourier")
+    agent = agents.make("eq-tdmpc", env, preset="smoke", seed=0, group=group, backend=backend)
     agent.learn(env, 600)
     ckpt = tmp_path / "checkpoint.pt"
     agent.save(ckpt)
     # The runner's probe of this evaluation, as the run would record it.
-    visited = VisitedStates(gym.make("GMDP/PointMass3D-1ball-v0"))
+    visited = VisitedStates(gym.make(env_id))
     agent.evaluate(visited, 1, seed=eval_seed(3, agent.env_steps))
     expected = probe(agent, "eq-tdmpc", visited, pick_states(visited.states, 2), seed=eval_seed(3, agent.env_steps))
 
@@ -66,7 +70,7 @@ def test_the_cli_replays_the_probe_of_a_checkpoint(tmp_path, caplog) -> None:
     assert probe_diagnosis.main([str(ckpt), "--seed", "3", "--episodes", "1", "--probe-states", "2",
                                  "--csv", str(out)]) == 0
     d = pd.read_csv(out)
-    assert len(d) == 2 * 24 and set(d.group) == {"O"} and (d.env_step == 600).all()
+    assert len(d) == pairs and set(d.group) == {group} and (d.env_step == 600).all()
     assert d.gap.mean() == pytest.approx(expected["equivariance_mean"], rel=1e-6, abs=1e-12)
     assert d.gap.max() == pytest.approx(expected["equivariance_max"], rel=1e-6, abs=1e-12)
     assert "probe gap: mean" in caplog.text and "parted at" in caplog.text

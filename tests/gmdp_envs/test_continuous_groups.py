@@ -156,3 +156,19 @@ def test_policy_equivariance_probes_sampled_elements() -> None:
     assert policy_equivariance(box, sym, "O3", states, n_elements=64, rng=1).max > 0.1
     again = policy_equivariance(box, sym, "O3", states, n_elements=64, rng=1)
     assert again.mean == policy_equivariance(box, sym, "O3", states, n_elements=64, rng=1).mean  # seeded
+
+
+def test_probed_elements_are_the_probes_elements() -> None:
+    sym = _sym(ENV3D)
+    finite = gmdp_envs.probed_elements(sym, "O")
+    assert finite.order == 24 and np.array_equal(finite.elements, sym.group("O").elements)
+    drawn = gmdp_envs.probed_elements(sym, "O3", n_elements=8, rng=3)
+    assert drawn.order == 9 and np.array_equal(drawn.elements[0], np.eye(3))
+    assert np.array_equal(drawn.elements, gmdp_envs.probed_elements(sym, "O3", n_elements=8, rng=3).elements)
+    assert not np.allclose(drawn.elements, gmdp_envs.probed_elements(sym, "O3", n_elements=8, rng=4).elements)
+    # A policy whose gap is the element's index shows each probed element in its slot of per_element.
+    index = {m.tobytes(): k for k, m in enumerate(drawn.rho_act)}
+    states = np.zeros((1, 6), dtype=np.float64)
+    gap = policy_equivariance(lambda s, rho: np.array([index[rho.tobytes()], 0.0, 0.0]), sym, "O3", states,
+                              noise_frame=True, n_elements=8, rng=3)
+    np.testing.assert_allclose(gap.per_element, np.arange(9))
