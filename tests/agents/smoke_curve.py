@@ -1,8 +1,12 @@
-"""Short smoke-preset training curves of every (algorithm, env) that ``results/reference`` runs, recorded as a
-regression fixture: runs made in different sessions, from different commits, are runs of the same code.
+"""Short smoke-preset training curves of every agent variant (algorithm, group, backend) that
+``results/reference`` runs, each on an env it runs on, recorded as a regression fixture: runs made in
+different sessions, from different commits, are runs of the same code. (``sac`` is left out: its training
+loop is stable-baselines3's, pinned by version in ``run.json``.)
 
 ``python tests/agents/smoke_curve.py OUT.json [ROOT]`` records it, from the code of the checkout ROOT (by
-default this one; e.g. a ``git worktree`` of an older commit), in a fresh process under the CPU runtime
+default this one; e.g. a ``git worktree`` of an older commit); ``--add NAME ...`` records only those
+variants into an existing OUT and keeps its other curves, each curve naming the commit it was recorded
+from. It runs in a fresh process under the CPU runtime
 settings training runs with (``agents.runtime.configure(1)``: one torch thread, denormals flushed, freed
 memory kept); ``test_smoke_curve.py`` reruns it and compares it (:func:`curve_mismatches`), so a change
 that moves any random stream or any floating-point result of the first updates is caught.
@@ -43,6 +47,13 @@ VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "tdmpc-Reacher-easy": ("tdmpc", "GMDP/Reacher-easy-v0", {}),
     "eq-tdmpc-fourier-D8-Reacher-easy": ("eq-tdmpc", "GMDP/Reacher-easy-v0", {"group": "D8", "backend": "fourier"}),
     "tdmpc-PointMass3D-2ball": ("tdmpc", "GMDP/PointMass3D-2ball-v0", {}),
+    "eq-tdmpc-vector-O3-1ball-small": ("eq-tdmpc", "GMDP/PointMass3D-1ball-small-v0",
+                                       {"group": "O3", "backend": "vector"}),
+    "eq-tdmpc-vector-O2-Reacher-hard": ("eq-tdmpc", "GMDP/Reacher-hard-v0", {"group": "O2", "backend": "vector"}),
+    "tdmpc-aug-D8-Reacher-hard": ("tdmpc-aug", "GMDP/Reacher-hard-v0", {"augment": "D8"}),
+    "eq-tdmpc-fourier-C8v-1ball-gravity": ("eq-tdmpc", "GMDP/PointMass3D-1ball-gravity-v0",
+                                           {"group": "C8v", "backend": "fourier"}),
+    "tdmpc-aug-C8v-1ball-gravity": ("tdmpc-aug", "GMDP/PointMass3D-1ball-gravity-v0", {"augment": "C8v"}),
 }
 CHUNKS = (600, 600)  # env steps learned before each evaluation (400 of random actions come first)
 LOGGED = ("env_step", "agent_step", "n_updates", "consistency_loss", "reward_loss", "value_loss", "pi_loss",
@@ -151,12 +162,33 @@ def variants_table() -> dict[str, list[Any]]:
     return {name: [algo, env, overrides] for name, (algo, env, overrides) in VARIANTS.items()}
 
 
-if __name__ == "__main__":
-    root = Path(sys.argv[2]).resolve() if len(sys.argv) > 2 else Path(__file__).resolve().parents[2]
+def main(argv: list[str] | None = None) -> None:
+    """Record the fixture (every variant), or with ``--add`` only the named variants into an existing one."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Record the smoke-curve regression fixture.")
+    parser.add_argument("out", type=Path, help="the fixture file to write")
+    parser.add_argument("root", type=Path, nargs="?", default=Path(__file__).resolve().parents[2],
+                        help="the checkout whose code is recorded (default: this one)")
+    parser.add_argument("--add", nargs="+", metavar="NAME", choices=list(VARIANTS),
+                        help="record only these variants into OUT, keeping its other curves")
+    args = parser.parse_args(argv)
+    root = args.root.resolve()
     commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                             text=True, check=True).stdout.strip()
-    data = {"recorded_from_commit": commit,
-            "how": "python tests/agents/smoke_curve.py OUT.json [ROOT] (fresh process, "
-                   "agents.runtime.configure(1))",
-            "variants": variants_table(), "chunks": list(CHUNKS), "curves": record_in_subprocess(root)}
-    Path(sys.argv[1]).write_text(json.dumps(data, indent=1) + "\n")
+    names = args.add or list(VARIANTS)
+    data = json.loads(args.out.read_text()) if args.add else {"curves": {}, "recorded_from_commit": {}}
+    curves = record_in_subprocess(root, names)
+    data.update({"how": "python tests/agents/smoke_curve.py OUT.json [ROOT] [--add NAME ...] (fresh process, "
+                        "agents.runtime.configure(1))",
+                 "variants": variants_table(), "chunks": list(CHUNKS),
+                 "curves": {name: {**data["curves"], **curves}[name] for name in VARIANTS
+                            if name in data["curves"] or name in curves},
+                 "recorded_from_commit": {**data["recorded_from_commit"], **{name: commit for name in names}}})
+    from agents.atomic import atomic_write
+
+    atomic_write(args.out, lambda f: f.write((json.dumps(data, indent=1) + "\n").encode()))
+
+
+if __name__ == "__main__":
+    main()

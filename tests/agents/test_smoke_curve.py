@@ -1,12 +1,13 @@
 """Training equals the curve recorded from an earlier commit, under the same runtime settings.
 
-It covers every (algorithm, env) that ``results/reference`` runs, so that the runs of one row, made in
-different sessions from different commits, are runs of the same training code. The first updates are
-compared to float rounding across CPUs, the bookkeeping of every row exactly (``smoke_curve`` says what and
-why); the control shows that a 0.1% change of the learning rate is caught. The fixture ``data/smoke_curves.json`` names the commit it
-was recorded from; rerecord it only for a change meant to alter results
-(``python tests/agents/smoke_curve.py tests/agents/data/smoke_curves.json``), and then rerun the reference
-sweeps.
+It covers every agent variant (algorithm, group, backend, augmentation) that ``results/reference`` runs,
+so that the runs of one row, made in different sessions from different commits, are runs of the same
+training code. The first updates are compared to float rounding across CPUs, the bookkeeping of every row
+exactly (``smoke_curve`` says what and why); the control shows that a 0.1% change of the learning rate is
+caught. The fixture ``data/smoke_curves.json`` names the commit each curve was recorded from; rerecord it
+only for a change meant to alter results (``python tests/agents/smoke_curve.py
+tests/agents/data/smoke_curves.json``), and then rerun the reference sweeps. A new variant is added with
+``--add NAME``, keeping the other curves.
 """
 
 from __future__ import annotations
@@ -20,6 +21,12 @@ import smoke_curve
 
 HERE = Path(__file__).resolve().parent
 FIXTURE = HERE / "data" / "smoke_curves.json"
+REFERENCE = HERE.parents[1] / "results" / "reference"
+
+
+def variant_key(algo: str, config: dict) -> tuple:
+    """What tells agent variants apart: the algorithm and its group, backend and augmentation group."""
+    return algo, config.get("group"), config.get("backend"), config.get("augment") or None
 
 
 def recorded() -> dict:
@@ -35,6 +42,20 @@ def test_smoke_curves_equal_the_recorded_ones() -> None:
     for name, curve in fixture["curves"].items():
         assert len(curve["train"]) > 10 and any("consistency_loss" in r for r in curve["train"])
         assert smoke_curve.curve_mismatches(now[name], curve, name) == []
+
+
+def test_every_variant_the_reference_results_run_is_in_the_fixture() -> None:
+    import dataclasses
+
+    import agents
+
+    covered = {variant_key(algo, dataclasses.asdict(agents.make_config(algo, "smoke", **overrides)))
+               for algo, _, overrides in smoke_curve.VARIANTS.values()}
+    runs = [json.loads(p.read_text()) for p in REFERENCE.glob("*/run.json")]
+    ran = {variant_key(r["algo"], r["config"]) for r in runs if r["algo"] != "sac"}  # sac: SB3's loop
+    assert len(ran) > 5 and ran <= covered, sorted(ran - covered, key=str)
+    assert variant_key("eq-tdmpc", {"group": "O", "backend": "escnn"}) in covered
+    assert variant_key("eq-tdmpc", {"group": "T", "backend": "fourier"}) not in covered  # the control
 
 
 @pytest.mark.slow
