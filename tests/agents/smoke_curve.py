@@ -1,15 +1,15 @@
-"""Short smoke-preset training curves of every agent variant (algorithm, group, backend) that
-``results/reference`` runs, each on an env it runs on, recorded as a regression fixture: runs made in
-different sessions, from different commits, are runs of the same code. (``sac`` is left out: its training
-loop is stable-baselines3's, pinned by version in ``run.json``.)
+"""Short smoke-preset training curves of every agent variant (algorithm, group, backend, augmentation) that
+``results/reference`` runs or is to run, each on an env of its panel, recorded as a regression fixture: runs
+made in different sessions, from different commits, are runs of the same code. (``sac`` is left out: its
+training loop is stable-baselines3's, pinned by version in ``run.json``.)
 
 ``python tests/agents/smoke_curve.py OUT.json [ROOT]`` records it, from the code of the checkout ROOT (by
 default this one; e.g. a ``git worktree`` of an older commit); ``--add NAME ...`` records only those
 variants into an existing OUT and keeps its other curves, each curve naming the commit it was recorded
-from. It runs in a fresh process under the CPU runtime
-settings training runs with (``agents.runtime.configure(1)``: one torch thread, denormals flushed, freed
-memory kept); ``test_smoke_curve.py`` reruns it and compares it (:func:`curve_mismatches`), so a change
-that moves any random stream or any floating-point result of the first updates is caught.
+from. It runs in a fresh process under the CPU runtime settings training runs with
+(``agents.runtime.configure(1)``: one torch thread, denormals flushed, freed memory kept);
+``test_smoke_curve.py`` reruns it and compares it (:func:`curve_mismatches`), so a change that moves any
+random stream or any floating-point result of the first updates is caught.
 
 What is compared, and why not bit for bit: on the CPU that recorded it the curve repeats bit for bit, but
 other CPUs round float32 differently (torch's and numpy's kernels are picked per CPU), and training then
