@@ -178,12 +178,11 @@ def main(argv: list[str] | None = None) -> None:
                             text=True, check=True).stdout.strip()
     names = args.add or list(VARIANTS)
     data = json.loads(args.out.read_text()) if args.add else {"curves": {}, "recorded_from_commit": {}}
-    curves = record_in_subprocess(root, names)
+    curves = {**data["curves"], **record_in_subprocess(root, names)}
     data.update({"how": "python tests/agents/smoke_curve.py OUT.json [ROOT] [--add NAME ...] (fresh process, "
                         "agents.runtime.configure(1))",
                  "variants": variants_table(), "chunks": list(CHUNKS),
-                 "curves": {name: {**data["curves"], **curves}[name] for name in VARIANTS
-                            if name in data["curves"] or name in curves},
+                 "curves": {name: curves[name] for name in VARIANTS if name in curves},  # in VARIANTS' order
                  "recorded_from_commit": {**data["recorded_from_commit"], **{name: commit for name in names}}})
     from agents.atomic import atomic_write
 
