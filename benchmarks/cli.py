@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("dir", metavar="DIR")
         cmd.add_argument("--out", metavar=out, help=out_help)
         if name == "plot":
-            cmd.add_argument("--envs", help="comma list of the env ids to plot (default: every env of DIR)")
+            cmd.add_argument("--envs", help="comma list of the env ids to plot (default: every env of DIR); their final-score figures are drawn per env")
         _add_bootstrap_args(cmd)
     return p
 

@@ -112,7 +112,8 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     ``aggregate`` (IQM/mean/median/optimality gap with CIs), ``profile`` (performance profiles),
     ``improvement`` (P(variant > tdmpc) for eq-tdmpc and tdmpc-aug; only when both exist). Where no env
     was run by every algorithm (a store of several tiers), those three are drawn per env instead
-    (``aggregate_<env>``, ...), with a warning. ``envs``: plot only these envs of ``data`` (default: all).
+    (``aggregate_<env>``, ...), with a warning. ``envs``: plot only these envs of ``data`` (default: all); the
+    final-score figures are then drawn per env too, so that plotting a few envs never overwrites the store's.
     Each is titled with its env(s), the step it summarizes and its seeds, and captioned with what its bands
     and intervals are. The same data gives byte-identical files.
     """
@@ -136,7 +137,9 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     out.mkdir(parents=True, exist_ok=True)
     ci_text = f"95% stratified-bootstrap confidence intervals over runs (rliable, {reps} reps)"
     written: list[Path] = []
-    if final_scores(df)[0]:
+    if envs is not None:
+        parts = [(df[df["env"] == env], f"_{slug(env)}") for env in sorted(df["env"].unique())]
+    elif final_scores(df)[0]:
         parts = [(df, "")]
     else:
         warnings.warn("no env was run by every algorithm here: the aggregate, profile and improvement figures "

@@ -197,9 +197,13 @@ def test_without_a_common_env_the_final_figures_are_drawn_per_env(tmp_path: Path
 
 
 def test_envs_selects_what_is_plotted_and_names_an_unknown_one(tmp_path: Path) -> None:
+    plots.make_plots(_frame(n_seeds=2), tmp_path, reps=50, seed=0, formats=("png",))
+    whole = (tmp_path / "aggregate.png").read_bytes()
     paths = plots.make_plots(_frame(n_seeds=2), tmp_path, reps=50, seed=0, formats=("png",), envs=[ENVS[1]])
-    assert sorted(p.name for p in paths) == sorted(f"{s}.png" for s in ("aggregate", "curve_GMDP_B-v0", "profile",
-                                                                          "improvement"))
+    # the selection's final-score figures are named for its env: the whole store's stay as they were
+    assert sorted(p.name for p in paths) == sorted(f"{s}.png" for s in ("aggregate_GMDP_B-v0", "curve_GMDP_B-v0",
+                                                                          "profile_GMDP_B-v0", "improvement_GMDP_B-v0"))
+    assert (tmp_path / "aggregate.png").read_bytes() == whole
     with pytest.raises(ValueError, match=r"no evaluation results of GMDP/C-v0; the envs here: GMDP/A-v0, GMDP/B-v0"):
         plots.make_plots(_frame(n_seeds=2), tmp_path, reps=50, envs=["GMDP/C-v0"])
 
