@@ -137,14 +137,12 @@ def make_plots(data: pd.DataFrame | str | os.PathLike[str], out_dir: str | os.Pa
     out.mkdir(parents=True, exist_ok=True)
     ci_text = f"95% stratified-bootstrap confidence intervals over runs (rliable, {reps} reps)"
     written: list[Path] = []
-    if envs is not None:
-        parts = [(df[df["env"] == env], f"_{slug(env)}") for env in sorted(df["env"].unique())]
-    elif final_scores(df)[0]:
-        parts = [(df, "")]
-    else:
+    whole_store = envs is None and bool(final_scores(df)[0])
+    if envs is None and not whole_store:
         warnings.warn("no env was run by every algorithm here: the aggregate, profile and improvement figures "
                       "are drawn per env", stacklevel=stacklevel_outside(_PACKAGE_DIR))
-        parts = [(df[df["env"] == env], f"_{slug(env)}") for env in sorted(df["env"].unique())]
+    parts = ([(df, "")] if whole_store
+             else [(df[df["env"] == env], f"_{slug(env)}") for env in sorted(df["env"].unique())])
     for part, suffix in parts:
         written += _final_figures(part, out, suffix, colors, ci_text, reps, seed, formats)
 
