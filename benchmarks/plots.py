@@ -47,7 +47,9 @@ def _colors(labels: Sequence[str]) -> dict[str, Any]:
     import seaborn as sns
 
     labels = sorted(labels)
-    return dict(zip(labels, sns.color_palette("colorblind", n_colors=max(len(labels), 1))))
+    # "colorblind" has 10 colors and repeats them past that; evenly spaced hues keep every label distinct.
+    palette = "colorblind" if len(labels) <= 10 else "husl"
+    return dict(zip(labels, sns.color_palette(palette, n_colors=max(len(labels), 1))))
 
 
 def _save(fig: Any, out: Path, name: str, formats: Sequence[str]) -> list[Path]:

@@ -243,3 +243,9 @@ def test_separation_table_names_the_steps_where_the_intervals_do_not_meet() -> N
     var["ci_low"], var["ci_high"] = 0.45, 0.55
     t = report.separation_table(pd.concat([base, var]), {"tdmpc": "tdmpc", "eq-tdmpc-O": "eq-tdmpc"})
     assert t.iloc[0].above == [] and t.iloc[0].below == [] and len(t.iloc[0].overlap) == 5
+
+
+@pytest.mark.parametrize("n", [3, 10, 11, 25])
+def test_every_label_of_a_store_gets_its_own_color(n: int) -> None:
+    colors = plots._colors([f"algo-{i}" for i in range(n)])
+    assert len({tuple(np.round(c, 6)) for c in colors.values()}) == n
